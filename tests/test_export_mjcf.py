@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from neckreflex.cli import app
 from neckreflex.model.builder import WORLD_TO_J211
+from neckreflex.model.plant import Plant
 from neckreflex.model.export import (
     MARKER,
     element_parts,
@@ -200,10 +201,15 @@ def test_export_carries_the_given_plant_options(tmp_path):
     from neckreflex.model.plant import PlantOptions
 
     a = write_mjcf(tmp_path / "a.xml", options=PlantOptions(muscle_damping_coefficient=0.02,
+                                                           intervertebral_damping="uniform",
                                                            intervertebral_damping_Nms_per_rad=1.0))
     b = write_mjcf(tmp_path / "b.xml", options=PlantOptions(muscle_damping_coefficient=0.08,
+                                                           intervertebral_damping="uniform",
                                                            intervertebral_damping_Nms_per_rad=3.0))
     ma, mb = mujoco.MjModel.from_xml_path(str(a)), mujoco.MjModel.from_xml_path(str(b))
     np.testing.assert_allclose(mb.tendon_damping, 4.0 * ma.tendon_damping, rtol=1e-4)
     np.testing.assert_allclose(ma.dof_damping, 1.0)
     np.testing.assert_allclose(mb.dof_damping, 3.0)
+    c = write_mjcf(tmp_path / "c.xml")  # the default: HYOID's per-level damping, as the plant
+    np.testing.assert_allclose(mujoco.MjModel.from_xml_path(str(c)).dof_damping,
+                               Plant().passive.c, rtol=1e-5)

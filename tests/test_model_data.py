@@ -136,11 +136,88 @@ def test_part_names_and_counts(md):
             assert n_el == e.elements_per_side, (e.muscle, n_el)
 
 
-def test_fmax_is_pcsa_share_times_half_mpa(md):
+def test_fmax_pcsa_option_is_pcsa_share_times_half_mpa(md):
+    """The reference study's rule (plant option fmax_source = 'pcsa'): PCSA share x 0.5 MPa."""
     pt = default_parts()
     for j, p in enumerate(md.parts):
         assert p.pcsa_m2 == pytest.approx(pt.pcsa_m2[j], rel=1e-6)
-        assert p.fmax_N == pytest.approx(p.pcsa_m2 * 0.5e6, rel=1e-6)
+        assert p.fmax_pcsa_N == pytest.approx(p.pcsa_m2 * 0.5e6, rel=1e-6)
+
+
+#: the copy of HYOID shipped with the OpenSim example (identical to ../shared's, tested below)
+HYOID_COPY = REPO / "examples" / "hyoid" / "HYOID_1.2_ScaledStrenght_UpdatedInertia.osim"
+#: the five muscles HYOID lacks (SPEC 2.2)
+NOT_IN_HYOID = {"multifidus_cervicis_c4", "multifidus_cervicis_c6", "semispinalis_thoracis",
+                "rectus_capitis_anterior", "rectus_capitis_lateralis"}
+
+
+def _hyoid_max_forces() -> dict[str, float]:
+    """max_isometric_force of every HYOID muscle, read with a regular expression (independent of
+    the reader and of the regeneration tool)."""
+    import re
+
+    text = HYOID_COPY.read_text()
+    out = {}
+    for m in re.finditer(r'<(\w*Muscle\w*) name="([^"]+)">(.*?)</\1>', text, re.S):
+        out[m.group(2)] = float(re.search(r"<max_isometric_force>([^<]+)<", m.group(3)).group(1))
+    assert len(out) == 72
+    return out
+
+
+def test_fmax_is_hyoid_force_of_the_source_muscles_shared_among_parts(md):
+    """SPEC 2.2 (revised): a muscle built from HYOID paths gets the sum of its HYOID source
+    muscles' max_isometric_force, shared equally among its parts; left = right."""
+    f = _hyoid_max_forces()
+    pt = default_parts()
+    for e in pt.muscles:
+        if e.muscle in NOT_IN_HYOID:
+            continue
+        for side, suffix in (("R", ""), ("L", "_L")):
+            ps = [p for p in md.parts if p.muscle == e.muscle and p.side == side]
+            src = {p.hyoid_source for p in ps}
+            assert "landmark" not in src, e.muscle
+            want = sum(f[s + suffix] for s in src)
+            for p in ps:
+                assert p.fmax_N == pytest.approx(want / e.parts_per_side, rel=1e-6), p.name
+                assert p.fmax_source.startswith("HYOID "), p.name
+    # HYOID's shoulder-only acromial trapezius is not a source; the SCM takes both its heads
+    trap = [p for p in md.parts if p.muscle == "trapezius" and p.side == "R"]
+    assert sum(p.fmax_N for p in trap) == pytest.approx(f["trap_cl"], rel=1e-6)
+    scm = [p for p in md.parts if p.muscle == "sternocleidomastoid" and p.side == "R"]
+    assert sum(p.fmax_N for p in scm) == pytest.approx(f["stern_mast"] + f["cleid_mast"], rel=1e-6)
+
+
+def test_fmax_of_muscles_hyoid_lacks_is_pcsa_times_group_median_stress(md):
+    """SPEC 2.2 (revised): PCSA x the median F_max/PCSA of the HYOID-sourced muscles of the
+    tuning group; CM-C4 (multifidus C4 alone) takes the posterior groups' median instead."""
+    pt = default_parts()
+    entry = {e.muscle: e for e in pt.muscles}
+    right = [p for p in md.parts if p.side == "R"]
+    stress = {}
+    for mu, e in entry.items():
+        if mu not in NOT_IN_HYOID:
+            stress[mu] = sum(p.fmax_N for p in right if p.muscle == mu) / (e.pcsa_mm2 * 1e-6)
+    posterior = ("SCap", "SCerv", "CM-C4", "CM-C6")
+    for mu in NOT_IN_HYOID:
+        g = entry[mu].tuning_group
+        peers = [m for m in stress if entry[m].tuning_group == g] or \
+            [m for m in stress if entry[m].tuning_group in posterior]
+        med = float(np.median([stress[m] for m in peers]))
+        ps = [p for p in md.parts if p.muscle == mu]
+        assert len(ps) == 2 * entry[mu].parts_per_side
+        for p in ps:
+            assert p.fmax_N == pytest.approx(p.pcsa_m2 * med, rel=1e-6), p.name
+            assert p.fmax_source.startswith("not in HYOID"), p.name
+    # the SPEC's orders of magnitude: anterior (SCM group) about 0.7 MPa, posterior about 0.3
+    rca = next(p for p in right if p.muscle == "rectus_capitis_anterior")
+    mf6 = next(p for p in right if p.muscle == "multifidus_cervicis_c6")
+    assert 0.6e6 < rca.fmax_N / rca.pcsa_m2 < 0.8e6
+    assert 0.25e6 < mf6.fmax_N / mf6.pcsa_m2 < 0.4e6
+
+
+@pytest.mark.skipif(not HAVE_SHARED, reason="../shared/data (HYOID) absent")
+def test_shipped_hyoid_copy_is_the_source():
+    assert HYOID_COPY.read_bytes() == (SHARED / "hyoid" / "HYOID_1.2_ScaledStrenght_UpdatedInertia.osim").read_bytes()
 
 
 def test_paths_valid(md):
@@ -306,12 +383,14 @@ def test_packaged_muscle_table_is_the_source_table():
 
 
 def test_multifidus_pcsa_shared_equally_among_its_12_parts():
-    """Multifidus cervicis, 450 mm2 in 12 parts (3 + 9): every part 37.5 mm2, 18.75 N (SPEC 2.2)."""
+    """Multifidus cervicis, 450 mm2 in 12 parts (3 + 9): every part 37.5 mm2, 18.75 N by the
+    reference's rule and the same F_max under the default rule (one stress for both groups)."""
     parts = [p for p in load_model_data().parts if p.muscle.startswith("multifidus_cervicis")]
     assert len(parts) == 24
     for p in parts:
         assert p.pcsa_m2 == pytest.approx(450e-6 / 12, rel=1e-6)
-        assert p.fmax_N == pytest.approx(450e-6 / 12 * 0.5e6, rel=1e-6)
+        assert p.fmax_pcsa_N == pytest.approx(450e-6 / 12 * 0.5e6, rel=1e-6)
+        assert p.fmax_N == pytest.approx(parts[0].fmax_N, rel=1e-6)
 
 
 def test_multifidus_medial_of_semispinalis(md):

@@ -259,6 +259,56 @@ class Part:
 
 RANK = {b: i for i, b in enumerate(BODIES)}
 
+#: Tuning groups whose muscles act behind the spine (extensors), for the F_max fallback of a
+#: group without any HYOID-sourced muscle (hyoid_fmax).
+POSTERIOR_GROUPS = ("SCap", "SCerv", "CM-C4", "CM-C6")
+
+
+def hyoid_fmax(parts: list[Part], model: OsimModel, pt) -> tuple[dict, dict]:
+    """F_max per part of each muscle, N, and a one-line source (SPEC 2.2, revised).
+
+    A muscle built from HYOID paths gets the sum of the ``max_isometric_force`` of its HYOID
+    source muscles (the distinct ``hyoid_source`` of its parts; HYOID's scaled strengths,
+    Mortensen et al. 2018), shared equally among its parts. The muscles HYOID lacks (sources
+    'landmark') get PCSA x the median F_max/PCSA of the HYOID-sourced muscles of their tuning
+    group; a group without any (CM-C4: multifidus C4 alone) takes the median over the
+    HYOID-sourced muscles of all posterior groups (POSTERIOR_GROUPS) and says so.
+    """
+    by_muscle: dict[str, list[Part]] = {}
+    for p in parts:
+        by_muscle.setdefault(p.muscle, []).append(p)
+    entry = {e.muscle: e for e in pt.muscles}
+    total, why, stress = {}, {}, {}
+    for mu, ps in by_muscle.items():
+        src = sorted({p.hyoid_source for p in ps} - {"landmark"})
+        if not src:
+            continue
+        if any(p.hyoid_source == "landmark" for p in ps):
+            raise SystemExit(f"{mu}: some parts from HYOID, some from landmarks")
+        f = [model.muscles[s].max_isometric_force for s in src]
+        total[mu] = float(sum(f))
+        stress[mu] = total[mu] / (entry[mu].pcsa_mm2 * 1e-6)
+        n = entry[mu].parts_per_side
+        why[mu] = (f"HYOID {' + '.join(f'{s} {v:.2f} N' for s, v in zip(src, f))} = "
+                   f"{total[mu]:.2f} N / {n} part{'s' if n > 1 else ''}")
+    for mu, ps in by_muscle.items():
+        if mu in total:
+            continue
+        g = entry[mu].tuning_group
+        peers = sorted(m for m in stress if entry[m].tuning_group == g)
+        pool = f"tuning group {g}"
+        if not peers:
+            peers = sorted(m for m in stress if entry[m].tuning_group in POSTERIOR_GROUPS)
+            pool = f"posterior groups {'/'.join(POSTERIOR_GROUPS)} (group {g} has no HYOID muscle)"
+        med = float(np.median([stress[m] for m in peers]))
+        total[mu] = entry[mu].pcsa_mm2 * 1e-6 * med
+        n = entry[mu].parts_per_side
+        why[mu] = (f"not in HYOID: PCSA {entry[mu].pcsa_mm2:g} mm2 x {med / 1e6:.4f} MPa (median "
+                   f"F_max/PCSA of the {len(peers)} HYOID-sourced muscles of {pool}) = "
+                   f"{total[mu]:.2f} N / {n} part{'s' if n > 1 else ''}")
+    per_part = {mu: total[mu] / entry[mu].parts_per_side for mu in total}
+    return per_part, why
+
 
 def hyoid_path(geo: Geometry, name: str) -> list[tuple[str, np.ndarray]]:
     """A HYOID muscle's path in our bodies, ordered from the caudal to the cranial end."""
@@ -1006,6 +1056,7 @@ def generate(src: Path, out: Path) -> list[str]:
     # both sides: left = mirror of the right (Z -> -Z)
     pt = default_parts()
     right = {p.name: p for p in parts}
+    fmax_of, fmax_why = hyoid_fmax(parts, geo.model, pt)
     all_parts = []
     prow, mrow = [], []
     for j, name in enumerate(pt.names):
@@ -1017,21 +1068,26 @@ def generate(src: Path, out: Path) -> list[str]:
         all_parts.append((name, elements))
         pcsa = pt.pcsa_m2[j]
         prow.append([name, p.muscle, side, str(p.k), str(len(elements)), f"{pcsa:.6e}",
-                     f"{pcsa * SIGMA_MAX_PA:.6f}", p.hyoid_source, "true" if p.path_kept else
-                     "false", p.method])
+                     f"{fmax_of[p.muscle]:.6f}", f"{pcsa * SIGMA_MAX_PA:.6f}",
+                     fmax_why[p.muscle], p.hyoid_source, "true" if p.path_kept else "false",
+                     p.method])
         for ei, e in enumerate(elements, start=1):
             for k, (b, x) in enumerate(e):
                 mrow.append([name, str(ei), str(k), b, *map(f6, x)])
     sanity(all_parts, table)
     for r in prow:
-        if abs(float(r[6]) - float(r[5]) * SIGMA_MAX_PA) > 1e-3:
-            raise SystemExit(f"{r[0]}: fmax != pcsa * 0.5 MPa")
+        if abs(float(r[7]) - float(r[5]) * SIGMA_MAX_PA) > 1e-3:
+            raise SystemExit(f"{r[0]}: fmax_pcsa != pcsa * 0.5 MPa")
     write_csv(out / "muscle_parts.csv",
-              ["part", "muscle", "side", "k", "n_elements", "pcsa_m2", "fmax_N", "hyoid_source",
-               "path_kept", "method"], prow,
+              ["part", "muscle", "side", "k", "n_elements", "pcsa_m2", "fmax_N", "fmax_pcsa_N",
+               "fmax_source", "hyoid_source", "path_kept", "method"], prow,
               ["muscle_parts.csv - the 188 parts (names and order of neckreflex.control.parts)",
-               "pcsa_m2: table PCSA / parts; fmax_N = pcsa_m2 * 0.5 MPa; hyoid_source: HYOID "
-               "muscle(s) the geometry came from (right side) or 'landmark'",
+               "pcsa_m2: table PCSA / parts; fmax_N (default, SPEC 2.2 revised): the sum of the "
+               "muscle's HYOID source muscles' max_isometric_force shared equally among its parts, "
+               "or, for the muscles HYOID lacks, pcsa_m2 x the median F_max/PCSA of the "
+               "HYOID-sourced muscles of the tuning group (fmax_source says which); fmax_pcsa_N: "
+               "the reference study's rule pcsa_m2 * 0.5 MPa (plant option fmax_source = 'pcsa')",
+               "hyoid_source: HYOID muscle the part's geometry came from (right side) or 'landmark'",
                "path_kept: the part's whole path is exactly that HYOID muscle's path points "
                "(right: HYOID's right muscle; left: its mirror)", "method: for the right side; "
                "the left side is the exact mirror (Z -> -Z) of the right"])

@@ -40,7 +40,7 @@ def info() -> None:
               f"elements (tendons/actuators): {p.info.n_elements}")
     parts = p.parts
     fmax = np.zeros(parts.n_parts)
-    fmax[p.info.elem_part] = p.info.elem_fmax
+    fmax[p.info.elem_part] = p.elem_fmax
     tm = Table(title="Muscles (per side)")
     for c in ("muscle", "parts", "elements", "F_max L (N)", "F_max R (N)", "group"):
         tm.add_column(c)

@@ -109,8 +109,9 @@ class PlantSpec:
     sites: dict[str, tuple[str, np.ndarray]]  # name -> (body, pos)
     elements: list[ElementSpec]
     part_names: tuple[str, ...]  # 188, canonical order
-    part_fmax: np.ndarray  # (188,) N
+    part_fmax: np.ndarray  # (188,) N, the default F_max (SPEC 2.2: HYOID's forces)
     mesh_dir: str | None = None
+    part_fmax_pcsa: np.ndarray | None = None  # (188,) N, PCSA share x 0.5 MPa (reference study)
 
 
 @dataclass
@@ -119,7 +120,7 @@ class BuildInfo:
     n_parts: int
     n_elements: int
     elem_part: np.ndarray  # (n_elem,) part index of each element
-    elem_fmax: np.ndarray  # (n_elem,) N
+    elem_fmax: np.ndarray  # (n_elem,) N, default F_max of each element's part
     elem_names: tuple[str, ...]
     levels: tuple[str, ...]
     joint_names: tuple[str, ...]  # n_levels*3 hinge names, level-major
@@ -140,6 +141,19 @@ class BuildInfo:
     spec_sites: dict = field(default_factory=dict)  # name -> (body, pos) as given
     path_kept: np.ndarray | None = None  # (n_parts,) bool, where the data say so
     hyoid_source: tuple = ()
+    part_fmax: np.ndarray | None = None  # (n_parts,) N, default F_max
+    part_fmax_pcsa: np.ndarray | None = None  # (n_parts,) N, PCSA x 0.5 MPa (None: not given)
+
+    def elem_fmax_for(self, source: str = "hyoid") -> np.ndarray:
+        """(n_elem,) F_max of each element, N, by the F_max rule ``source`` (SPEC 2.2):
+        ``"hyoid"`` (default, HYOID's forces) or ``"pcsa"`` (PCSA share x 0.5 MPa)."""
+        if source == "hyoid":
+            return self.elem_fmax.copy()
+        if source == "pcsa":
+            if self.part_fmax_pcsa is None:
+                raise ValueError("this model's data give no PCSA-based F_max (fmax_source 'pcsa')")
+            return np.asarray(self.part_fmax_pcsa, float)[self.elem_part]
+        raise ValueError(f"fmax_source {source!r}: must be 'hyoid' or 'pcsa'")
 
 
 def _quat_from_R(R):
@@ -313,6 +327,8 @@ def build_from_spec(ps: PlantSpec, *, dt: float = 5e-4, meshes: bool = False):
         spec_sites=dict(ps.sites),
         path_kept=getattr(ps, "path_kept", None),
         hyoid_source=tuple(getattr(ps, "hyoid_source", ())),
+        part_fmax=np.asarray(ps.part_fmax, float).copy(),
+        part_fmax_pcsa=None if ps.part_fmax_pcsa is None else np.asarray(ps.part_fmax_pcsa, float).copy(),
     )
     return model, info
 
@@ -459,7 +475,8 @@ def synthetic_plant_spec(parts=None) -> PlantSpec:
         for k, (bds, pts) in enumerate(els, start=1):
             elements.append(ElementSpec(rn, k, bds, pts * mirror))
     return PlantSpec(bodies=bodies, joints=joints, sites=sites, elements=elements,
-                     part_names=tuple(parts.names), part_fmax=parts.pcsa_m2 * 0.5e6)
+                     part_names=tuple(parts.names), part_fmax=parts.pcsa_m2 * 0.5e6,
+                     part_fmax_pcsa=parts.pcsa_m2 * 0.5e6)
 
 
 def _read_csv(text):
@@ -529,6 +546,7 @@ def plant_spec_from_csv(folder=None, parts=None) -> PlantSpec:
     if names != tuple(parts.names):
         raise ValueError("muscle_parts.csv order differs from neckreflex.control.parts")
     fmax = np.array([f(r["fmax_N"]) for r in prow])
+    fmax_pcsa = np.array([f(r["fmax_pcsa_N"]) for r in prow]) if "fmax_pcsa_N" in prow[0] else None
     pts: dict[tuple[str, int], list] = {}
     for r in _read_csv(read("muscle_paths.csv")):
         key = (r["part"], int(r["element"]))
@@ -542,7 +560,7 @@ def plant_spec_from_csv(folder=None, parts=None) -> PlantSpec:
                                     np.array([x for _, _, x in rows])))
     mesh_dir = None  # meshes come from the packaged meshes.npz (see _add_meshes)
     ps = PlantSpec(bodies=bodies, joints=joints, sites=sites, elements=elements,
-                   part_names=names, part_fmax=fmax, mesh_dir=mesh_dir)
+                   part_names=names, part_fmax=fmax, mesh_dir=mesh_dir, part_fmax_pcsa=fmax_pcsa)
     ps.path_kept = np.array([r["path_kept"].strip().lower() == "true" for r in prow])
     ps.hyoid_source = tuple(r["hyoid_source"] for r in prow)
     ps.pcsa_m2 = np.array([f(r["pcsa_m2"]) for r in prow])
@@ -595,7 +613,8 @@ def plant_spec_from_data(data=None) -> PlantSpec:
     mesh_dir = None  # meshes come from the packaged meshes.npz (see _add_meshes)
     ps = PlantSpec(bodies=bodies, joints=joints, sites=sites, elements=elements,
                    part_names=tuple(data.part_names),
-                   part_fmax=np.array([p.fmax_N for p in data.parts]), mesh_dir=mesh_dir)
+                   part_fmax=np.array([p.fmax_N for p in data.parts]), mesh_dir=mesh_dir,
+                   part_fmax_pcsa=np.array([p.fmax_pcsa_N for p in data.parts]))
     ps.path_kept = np.array([bool(p.path_kept) for p in data.parts])
     ps.hyoid_source = tuple(p.hyoid_source for p in data.parts)
     ps.pcsa_m2 = np.array([p.pcsa_m2 for p in data.parts])

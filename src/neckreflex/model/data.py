@@ -31,7 +31,8 @@ API::
                                         # -> hyoid (C4), hyoid -> mandible. Consecutive elements
                                         # share their meeting point; all share the activation.
     e.bodies, e.points                  # tuple[str] and (n,3) path points, caudal end first
-    p.fmax_N, p.pcsa_m2, p.path_kept    # F_max = PCSA share * 0.5 MPa; HYOID path unchanged?
+    p.fmax_N, p.pcsa_m2, p.path_kept    # F_max (HYOID's forces, SPEC 2.2), PCSA share; HYOID path unchanged?
+    p.fmax_pcsa_N, p.fmax_source        # the reference study's PCSA share x 0.5 MPa; where fmax_N came from
     md.part_index("scalenus_medius_3_R")
     md.meshes                           # MeshRef: HYOID mesh file and its pose in its body
     md.body_origin_neutral()            # dict body -> (3,) origin in the torso frame, neutral
@@ -116,11 +117,13 @@ class MusclePart:
     side: str
     k: int
     pcsa_m2: float
-    fmax_N: float
+    fmax_N: float  # default F_max (SPEC 2.2 revised: HYOID's max_isometric_force, see fmax_source)
     hyoid_source: str
     path_kept: bool
     method: str
     elements: tuple[PathElement, ...]
+    fmax_pcsa_N: float = float("nan")  # the reference study's rule, PCSA share x 0.5 MPa
+    fmax_source: str = ""
 
     @property
     def n_elements(self) -> int:
@@ -249,7 +252,8 @@ def load_model_data(folder: str | Path | None = None) -> ModelData:
             name=r["part"], muscle=r["muscle"], side=r["side"], k=int(r["k"]),
             pcsa_m2=float(r["pcsa_m2"]), fmax_N=float(r["fmax_N"]),
             hyoid_source=r["hyoid_source"], path_kept=r["path_kept"] == "true",
-            method=r["method"], elements=tuple(els)))
+            method=r["method"], elements=tuple(els),
+            fmax_pcsa_N=float(r["fmax_pcsa_N"]), fmax_source=r["fmax_source"]))
     md = ModelData(bodies, joints, sites, tuple(parts), meshes)
     if folder is None:
         _CACHE = md

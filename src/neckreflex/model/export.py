@@ -79,6 +79,7 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
     spec.option.gravity = list(map(float, gravity))
     spec.compiler.LRopt.mode = mujoco.mjtLRMode.mjLRMODE_NONE
     # joints: linear springs and the physical damping of the plant
+    elem_fmax = info.elem_fmax_for(options.fmax_source) * options.fmax_scale
     jid = {n: i for i, n in enumerate(info.joint_names)}
     joint_damping = options.joint_damping(info.damping)
     for j in spec.joints:
@@ -93,7 +94,7 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
         name = info.elem_names[e]
         if act.name != name:
             raise RuntimeError(f"actuator order differs from the builder's ({act.name} vs {name})")
-        fmax = float(info.elem_fmax[e]) * options.fmax_scale
+        fmax = float(elem_fmax[e])
         act.set_to_muscle(timeconst=list(TIMECONST), tausmooth=0.0, range=list(RANGE),
                           force=fmax, scale=1.0, lmin=LMIN, lmax=LMAX, vmax=float(hill.v_max),
                           fpmax=fpmax, fvmax=1.0 + FV_ECC)

@@ -44,46 +44,76 @@ class PlantDivergedError(RuntimeError):
     """The simulation produced non-finite or rejected state."""
 
 
-#: Intervertebral rotational damping, N m s/rad per level and axis (SPEC §2.4; docs/model.md
-#: "Dissipation" gives the source and the sensitivity over its range).
+#: The uniform intervertebral rotational damping option, N m s/rad per level and axis (SPEC
+#: §2.4: the unverified de Jager 1996 / van der Horst 2002 value; docs/model.md "Dissipation").
+#: The default is HYOID's own per-level bushing damping (``intervertebral_damping = "hyoid"``).
 INTERVERTEBRAL_DAMPING_NMS_PER_RAD = 1.5
 #: Muscle parallel damping, F_max per unit normalised velocity L̇/(v_max L_ref): the middle of
 #: the range 0.01 (OpenSim DeGrooteFregly2016Muscle default) – 0.1 (Millard et al. 2013, the
 #: OpenSim Millard2012EquilibriumMuscle default, which HYOID's muscles use). docs/model.md.
 MUSCLE_DAMPING_DEFAULT = 0.055
+#: F_max rules (SPEC §2.2): HYOID's own forces (default) or the reference study's PCSA × 0.5 MPa.
+FMAX_SOURCES = ("hyoid", "pcsa")
+#: Intervertebral damping models (SPEC §2.4): HYOID's per-level bushing damping (default), the
+#: uniform value above at every level and axis, or none.
+INTERVERTEBRAL_DAMPING_MODELS = ("hyoid", "uniform", "none")
 
 
 @dataclass(frozen=True)
 class PlantOptions:
     """Switches and values of the plant that studies may vary (SI; docs/model.md "Dissipation").
 
-    intervertebral_damping: use the literature intervertebral damping (True) or HYOID's bushing
-        damping 0.1·k (False) at every level and axis.
-    intervertebral_damping_Nms_per_rad: that damping, N m s/rad, per level and axis.
+    fmax_source: ``"hyoid"`` (default, SPEC §2.2 revised): each muscle's F_max is the sum of its
+        HYOID source muscles' ``max_isometric_force`` shared among its parts (muscles HYOID
+        lacks: PCSA × their group's median F_max/PCSA); ``"pcsa"``: the reference study's
+        PCSA share × 0.5 MPa (for comparisons with the reference study).
+    intervertebral_damping: ``"hyoid"`` (default, SPEC §2.4 revised): HYOID's per-level bushing
+        damping, 0.1 s × its stiffness (2.75/1.375 N m s/rad at C7–T1…C5–C6, 2.32/1.16 at
+        C5–C4…C4–C3, 0.78/0.39 at C3–C2…C0–C1, flexion–extension and lateral bending / axial
+        rotation); ``"uniform"``: ``intervertebral_damping_Nms_per_rad`` at every level and
+        axis; ``"none"``: no intervertebral damping.
+    intervertebral_damping_Nms_per_rad: the uniform value, N m s/rad (used only with
+        ``"uniform"``; default 1.5).
+    intervertebral_damping_scale: factor on the chosen intervertebral damping, for
+        sensitivity studies (1.0: the cited values).
     muscle_damping: parallel damping element in every muscle element (False: none).
     muscle_damping_coefficient: its value d, F_max per unit normalised velocity
         (force F_max·d·L̇/(v_max·L_ref), i.e. d·F_max/(v_max·L_ref) N s/m per element).
     fmax_scale: factor on every F_max, for sensitivity studies only (reference model: 1.0).
     """
 
-    intervertebral_damping: bool = True
+    fmax_source: str = "hyoid"
+    intervertebral_damping: str = "hyoid"
     intervertebral_damping_Nms_per_rad: float = INTERVERTEBRAL_DAMPING_NMS_PER_RAD
+    intervertebral_damping_scale: float = 1.0
     muscle_damping: bool = True
     muscle_damping_coefficient: float = MUSCLE_DAMPING_DEFAULT
     fmax_scale: float = 1.0
 
     _RANGES = {  # name -> (low, high, allowed text)
         "intervertebral_damping_Nms_per_rad": (0.0, 100.0, "[0, 100] N m s/rad"),
+        "intervertebral_damping_scale": (0.0, 10.0, "[0, 10]"),
         "muscle_damping_coefficient": (0.0, 10.0, "[0, 10] F_max per unit normalised velocity"),
         "fmax_scale": (0.0, 10.0, "(0, 10]"),
     }
 
     def __post_init__(self) -> None:
-        for name in ("intervertebral_damping", "muscle_damping"):
-            v = getattr(self, name)
-            if not isinstance(v, (bool, np.bool_)):
-                raise ValueError(f"plant option {name}: {v!r} must be true or false")
-            object.__setattr__(self, name, bool(v))
+        v = self.intervertebral_damping
+        if isinstance(v, (bool, np.bool_)):
+            raise ValueError(
+                f"plant option intervertebral_damping: {v!r} is no longer a switch (SPEC §2.4 revised); "
+                "use 'hyoid' (HYOID's per-level damping, the default; what false meant), 'uniform' "
+                "(intervertebral_damping_Nms_per_rad at every level; what true meant) or 'none'")
+        if v not in INTERVERTEBRAL_DAMPING_MODELS:
+            raise ValueError(f"plant option intervertebral_damping: {v!r} must be one of "
+                             f"{', '.join(map(repr, INTERVERTEBRAL_DAMPING_MODELS))}")
+        if self.fmax_source not in FMAX_SOURCES:
+            raise ValueError(f"plant option fmax_source: {self.fmax_source!r} must be one of "
+                             f"{', '.join(map(repr, FMAX_SOURCES))}")
+        v = self.muscle_damping
+        if not isinstance(v, (bool, np.bool_)):
+            raise ValueError(f"plant option muscle_damping: {v!r} must be true or false")
+        object.__setattr__(self, "muscle_damping", bool(v))
         for name, (lo, hi, text) in self._RANGES.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
@@ -93,6 +123,12 @@ class PlantOptions:
             if not ok:
                 raise ValueError(f"plant option {name}: {v} outside the allowed range {text}")
             object.__setattr__(self, name, v)
+        if (self.intervertebral_damping != "uniform"
+                and self.intervertebral_damping_Nms_per_rad != INTERVERTEBRAL_DAMPING_NMS_PER_RAD):
+            raise ValueError(
+                f"plant option intervertebral_damping_Nms_per_rad = {self.intervertebral_damping_Nms_per_rad:g} "
+                f"has no effect with intervertebral_damping = {self.intervertebral_damping!r}; set "
+                "intervertebral_damping = 'uniform' to use it (or vary intervertebral_damping_scale)")
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "PlantOptions":
@@ -111,12 +147,14 @@ class PlantOptions:
         return self.muscle_damping_coefficient if self.muscle_damping else 0.0
 
     def joint_damping(self, hyoid_damping) -> np.ndarray:
-        """Per-DOF joint damping, N m s/rad: the literature intervertebral value at every DOF
-        when ``intervertebral_damping`` is on, else HYOID's bushing damping (given)."""
+        """Per-DOF joint damping, N m s/rad: HYOID's per-level bushing damping (given, level
+        major), the uniform value, or zero, times ``intervertebral_damping_scale``."""
         c = np.asarray(hyoid_damping, dtype=float)
-        if self.intervertebral_damping:
-            return np.full(c.shape, self.intervertebral_damping_Nms_per_rad)
-        return c.copy()
+        if self.intervertebral_damping == "uniform":
+            c = np.full(c.shape, self.intervertebral_damping_Nms_per_rad)
+        elif self.intervertebral_damping == "none":
+            c = np.zeros(c.shape)
+        return c * self.intervertebral_damping_scale
 
 
 def _mujoco_warning_as_python_warning(msg: str) -> None:
@@ -231,7 +269,9 @@ class Plant:
         self.l_ref = self._ten_len.copy()
         self._R_neutral = self._xmat.reshape(-1, 3, 3).copy()
         self._setup_support()
-        self.hill = HillBank(self.l_ref, np.asarray(info.elem_fmax, float) * options.fmax_scale, hill)
+        #: (n_elem,) F_max of each element as simulated, N (options.fmax_source × fmax_scale)
+        self.elem_fmax = info.elem_fmax_for(options.fmax_source) * options.fmax_scale
+        self.hill = HillBank(self.l_ref, self.elem_fmax, hill)
         if integrator == "fast":
             self._setup_fast()
         self._gravity_j211 = np.zeros(3)

@@ -131,8 +131,7 @@ def strength(plant=None, tuning=None) -> dict:
     U, P = plant_unit_moments(plant)
     fmax = np.zeros(plant.info.n_parts)
     # part tension = F_max of the part (series elements carry the same force)
-    scale = getattr(getattr(plant, "options", None), "fmax_scale", 1.0)  # PlantOptions (1.0: SPEC §2.2)
-    fmax[plant.info.elem_part] = np.asarray(plant.info.elem_fmax, float) * scale
+    fmax[plant.info.elem_part] = np.asarray(plant.elem_fmax, float)  # options' F_max rule and scale
     M = U * fmax[:, None]  # (n, 3) anatomical moment of each part at a = 1
     names = plant.info.part_names
     muscle_of = [n.rsplit("_", 2)[0] for n in names]
