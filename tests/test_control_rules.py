@@ -58,9 +58,11 @@ def test_loadings_declare_their_dynamic_onset():
     acc2[0, 2] = 1.0
     assert TorsoPulse(t + 0.03, acc2).dynamic_onset_s == pytest.approx(0.03)  # record starts non-zero
     assert TorsoPulse(t, np.zeros((5, 3))).dynamic_onset_s is None
-    assert UprightGravity().equilibrium_start and not TransverseGravity(0.0).equilibrium_start
-    assert TorsoPulse(t, acc).equilibrium_start
-    assert not TorsoPulse(t, acc, gravity=(0.0, 0.0, 0.0)).equilibrium_start
+    # the posture's field, whose moment the tone opposes (SPEC 3.3): gravity upright, none lying
+    assert UprightGravity().tone_field.tolist() == [0.0, 0.0, 9.81]
+    assert TransverseGravity(0.0).tone_field is None
+    assert TorsoPulse(t, acc).tone_field.tolist() == [0.0, 0.0, 9.81]
+    assert TorsoPulse(t, acc, gravity=(0.0, 0.0, 0.0)).tone_field is None
 
 
 class _Plant:
@@ -105,13 +107,9 @@ class _Plant:
         return np.zeros(3)
 
 
-class _NoEquilibrium(UprightGravity):
-    equilibrium_start = False  # the stand-in plant cannot solve one
-
-
 @pytest.mark.parametrize("loading, armed_at", [
     (TransverseGravity(0.0), 0.0),  # head drop: at the release
-    (_NoEquilibrium(), None),  # upright: never
+    (UprightGravity(), None),  # upright: never
     (TorsoPulse(np.array([0.0, 0.04, 0.05, 0.2]), np.array([[0, 0, 0], [0, 0, 0], [-30.0, 0, 0], [0, 0, 0]]),
                 gravity=(0.0, 0.0, 0.0)), 0.04),  # pulse: at its start
 ])
@@ -142,9 +140,54 @@ def _max_rate(T1, T2):
 
 
 @pytest.mark.parametrize("mode", ["KF", "MLF", "KMLF"])
-def test_alpha_flip_moves_no_activation_faster_than_the_dynamics(mode):
+def test_tone_floor_keeps_its_onset_pattern_when_alpha_flips(mode):
+    """SPEC 3.3 (revised): the floor's pattern w(alpha_onset) is set at onset and never follows
+    alpha(t); alpha itself (the KF load sharing) does follow the head."""
     cfg = ControllerConfig(mode=mode, a_min=0.05, k_theta=0.0, k_thetadot_s=0.0, k_L_per_m=0.0,
                            k_Ldot_s_per_m=0.0)  # only the tone floor acts
+    ctl = ReflexController(cfg, DT)
+    a0 = ctl.reset(0.0, H0, L0, alpha_onset_deg=180.0)
+    lo = 0.05 * TABLE.part_weights(180.0)
+    np.testing.assert_allclose(a0, lo, rtol=1e-12)
+    for k in range(1, 801):  # the head crosses its start back and forth: alpha flips 0 <-> 180
+        dx = 1e-3 if (k // 50) % 2 == 0 else -1e-3
+        a = ctl.step(k * DT, H0 + [dx, 0, 0], L0, ZERO)
+        assert ctl.alpha_deg == (180.0 if dx > 0 else 0.0)
+        np.testing.assert_allclose(a, lo, rtol=1e-12, atol=1e-15)
+    # another posture's onset pattern (the flexor one) is a different floor, kept the same way
+    a1 = ctl.reset(0.0, H0, L0, alpha_onset_deg=0.0)
+    np.testing.assert_allclose(a1, 0.05 * TABLE.part_weights(0.0), rtol=1e-12)
+    assert np.abs(a1 - lo).max() > 0.02
+    with pytest.raises(ValueError, match="alpha_onset_deg"):
+        ctl.reset(0.0, H0, L0, alpha_onset_deg=math.nan)
+
+
+def test_upright_onset_alpha_is_the_gravity_opposing_pattern():
+    """Upright, the head CG in front of T1: gravity tips the head forward (beta = 0), so the
+    pattern opposing it is alpha = 180 deg, the extensor pattern (SPEC 3.3); the loop passes it."""
+    from neckreflex.control import gravity_opposing_alpha_deg
+    from neckreflex.sim.loop import simulate
+
+    g = np.array([0.0, 0.0, 9.81])
+    assert gravity_opposing_alpha_deg(H0, g) == pytest.approx(180.0)
+    assert gravity_opposing_alpha_deg(H0 * [-1, 1, 1], g) == pytest.approx(0.0)  # CG behind T1
+    assert gravity_opposing_alpha_deg([0.0, 0.03, -0.17], g) == pytest.approx(-90.0)  # CG right
+    assert gravity_opposing_alpha_deg([0.0, 0.0, -0.17], g) is None  # no tipping moment
+    ctl = ReflexController(ControllerConfig(mode="KF", a_min=0.05, alpha_initial_deg=45.0), DT)
+    res = simulate(_Plant(), ctl, UprightGravity(), 0.01, record_dt_s=DT)
+    assert res.meta["alpha_onset_deg"] == pytest.approx(180.0)
+    np.testing.assert_allclose(res.activations[0], 0.05 * TABLE.part_weights(180.0), rtol=1e-12)
+    # lying on a support: the controller's documented neutral choice (alpha_initial_deg)
+    res = simulate(_Plant(), ctl, TransverseGravity(0.0), 0.01, record_dt_s=DT)
+    assert res.meta["alpha_onset_deg"] == pytest.approx(45.0)
+
+
+@pytest.mark.parametrize("mode", ["KF", "MLF", "KMLF"])
+def test_alpha_flip_moves_no_activation_faster_than_the_dynamics(mode):
+    """The earlier rule, kept as tone_pattern = "follow": a floor that follows alpha(t - T_K)
+    still reaches the muscles only through the activation dynamics."""
+    cfg = ControllerConfig(mode=mode, a_min=0.05, k_theta=0.0, k_thetadot_s=0.0, k_L_per_m=0.0,
+                           k_Ldot_s_per_m=0.0, tone_pattern="follow")  # only the tone floor acts
     ctl = ReflexController(cfg, DT)
     ctl.reset(0.0, H0, L0)
     a_prev = None

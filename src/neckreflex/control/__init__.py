@@ -1,7 +1,12 @@
 """Plant-agnostic neural control scheme (numpy only; never imports a physics engine)."""
 
 from neckreflex.control.config import MODES, ControllerConfig
-from neckreflex.control.controller import OUTPUTS, ControllerState, ReflexController
+from neckreflex.control.controller import (
+    OUTPUTS,
+    ControllerState,
+    ReflexController,
+    gravity_opposing_alpha_deg,
+)
 from neckreflex.control.parts import GROUPS, UNCONTROLLED, PartTable, default_parts, group_names
 from neckreflex.control.tuning import TuningTable
 
@@ -17,4 +22,5 @@ __all__ = [
     "ReflexController",
     "TuningTable",
     "default_parts",
+    "gravity_opposing_alpha_deg",
 ]

@@ -16,6 +16,9 @@ from typing import Any
 #: Control modes: no reflexes, kinematics feedback, muscle length feedback, both.
 MODES = ("passive", "KF", "MLF", "KMLF")
 LENGTH_FEEDBACK = ("absolute", "strain")
+#: Where the tone floor's pattern comes from (SPEC §3.3): the posture before the loading,
+#: fixed at onset (default, revised), or the delayed current alpha (the earlier rule).
+TONE_PATTERNS = ("onset", "follow")
 
 
 @dataclass(frozen=True)
@@ -34,18 +37,22 @@ class ControllerConfig:
     delay_ML_s: spindle (MLF) loop delay, 0.010 s [10 ms].
     T_ne_s: excitation time constant, 0.035 s [35 ms].
     T_na_act_s / T_na_deact_s: activation / deactivation time constants, 0.010 / 0.040 s.
-    a_min: resting-tone factor: the tone floor a_min * w_i(alpha(t - T_K)) is a lower bound on
-        the excitation, so it reaches the activation through the two-stage dynamics (SPEC §3.3);
+    a_min: resting-tone factor: the tone floor a_min * w_i(alpha_onset) is a lower bound on the
+        excitation, so it reaches the activation through the two-stage dynamics (SPEC §3.3);
         0.03 lying with the head supported (head drop), use 0.05 sitting/upright (quiet-riding
         EMG ~4.7 %MVC).
+    tone_pattern: "onset" (default, SPEC §3.3 revised): the floor's pattern w_i(alpha_onset) is
+        set once at reset, from the posture held before the loading, and never follows alpha(t);
+        "follow": the earlier rule, the floor follows alpha(t - T_K) (kept for comparisons).
     length_feedback: "absolute" (reference: u = k_L (L - L0) + k_Ldot Ldot) or "strain"
         (u = k_L L_ref (L - L0)/L0 + k_Ldot L_ref Ldot/L0 with L_ref = strain_reference_length_m,
         so a part of length L_ref behaves the same in both variants).
     strain_reference_length_m: L_ref of the strain variant, 0.10 m (a typical neck-muscle part).
-    alpha_initial_deg: alpha used before the head deviation defines it; 180 deg = the
-        perturbation direction of a load pulling the head anterior, i.e. the tonic floor is
-        distributed like the extensor-dominated quiet upright posture. Experiments that know
-        the loading direction may set it to phi_load + 180.
+    alpha_initial_deg: alpha_onset when the caller of ``reset`` gives none: the tone pattern's
+        direction and the alpha held before the head deviation defines it; 180 deg = the
+        perturbation direction of a load pulling the head anterior, i.e. the extensor pattern
+        (the documented neutral choice for a lying, supported head; an upright run passes the
+        gravity-opposing alpha, ``gravity_opposing_alpha_deg``).
     beta_threshold_m: horizontal deviation of the head–neck vector below which beta is undefined
         and the last alpha is held, 1e-4 m (0.1 mm; a 1 g load reaches it in ~5 ms, well within
         the 20 ms KF delay). It is also the dead band of alpha: a value larger than any head
@@ -65,6 +72,7 @@ class ControllerConfig:
     T_na_act_s: float = 0.010
     T_na_deact_s: float = 0.040
     a_min: float = 0.03
+    tone_pattern: str = "onset"
     length_feedback: str = "absolute"
     strain_reference_length_m: float = 0.10
     alpha_initial_deg: float = 180.0
@@ -75,6 +83,10 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: {self.mode!r} is not an allowed mode; allowed: {list(MODES)}")
+        if self.tone_pattern not in TONE_PATTERNS:
+            raise ValueError(
+                f"tone_pattern: {self.tone_pattern!r} not allowed; allowed: {list(TONE_PATTERNS)}"
+            )
         if self.length_feedback not in LENGTH_FEEDBACK:
             raise ValueError(
                 f"length_feedback: {self.length_feedback!r} not allowed; allowed: {list(LENGTH_FEEDBACK)}"

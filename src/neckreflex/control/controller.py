@@ -40,6 +40,28 @@ def delay_steps(delay_s: float, dt: float, name: str = "delay") -> int:
     return n
 
 
+def gravity_opposing_alpha_deg(head_neck_vector, field_m_s2, *, min_horizontal_m_s2: float = 1e-9):
+    """The alpha whose pattern opposes a static field's moment on the head (SPEC §3.3), deg.
+
+    The field (J211, m/s²) tips the head–neck vector h toward the component of the field
+    perpendicular to h; the horizontal projection of that component is the direction beta the
+    head would move, and alpha = beta + 180° (perturbation convention) recruits the muscles that
+    oppose it. Upright in 1 g with the head CG in front of T1 this is 180° (the extensor
+    pattern). Returns ``None`` when the field has no horizontal tipping component (e.g. no field,
+    or h exactly along it): the caller then keeps its documented neutral choice.
+    """
+    h = np.asarray(head_neck_vector, dtype=float).reshape(3)
+    g = np.asarray(field_m_s2, dtype=float).reshape(3)
+    nh = float(np.linalg.norm(h))
+    if not (nh > 0 and np.all(np.isfinite(h)) and np.all(np.isfinite(g))):
+        raise ValueError("gravity_opposing_alpha_deg: need a finite non-zero head-neck vector and a finite field")
+    e = h / nh
+    gp = g - (g @ e) * e
+    if math.hypot(gp[0], gp[1]) <= min_horizontal_m_s2:
+        return None
+    return round(wrap_deg(math.degrees(math.atan2(gp[1], gp[0])) + 180.0), 9)
+
+
 @dataclass
 class ControllerState:
     """Everything that evolves in time; ``copy.deepcopy`` gives an independent snapshot."""
@@ -60,8 +82,9 @@ class ControllerState:
     pos_ML: int
     mlf_armed: bool = True  # MLF contributes only after arming (dynamic loading onset, SPEC §3.2)
     mlf_arming_time: float | None = None  # s, when it was armed
-    ring_alpha: np.ndarray | None = None  # (n_K + 1,) alpha history, deg: the tone floor uses alpha(t - T_K)
+    ring_alpha: np.ndarray | None = None  # (n_K + 1,) alpha history, deg ("follow" floor: alpha(t - T_K))
     pos_alpha: int = 0
+    alpha_onset_deg: float = math.nan  # the posture's direction: the tone pattern w(alpha_onset)
 
 
 class ReflexController:
@@ -86,9 +109,13 @@ class ReflexController:
     MLF silent and ``arm_mlf(t, part_lengths)`` arms it later (L0 = the lengths at arming);
     ``reset`` arms it at t0 by default (the loading onset is then the dynamic onset).
 
-    Tone floor (SPEC §3.3): a_min·w(alpha) is applied as a lower bound on the excitation u, with
-    alpha delayed by T_K like the rest of the vestibular signal, so it reaches the activation
-    only through the two-stage dynamics and never jumps when alpha flips.
+    Tone floor (SPEC §3.3, revised): a_min·w(alpha_onset) is applied as a lower bound on the
+    excitation u. Its pattern belongs to the posture held before the loading: ``reset`` sets
+    alpha_onset (argument ``alpha_onset_deg``, default ``config.alpha_initial_deg``) and the
+    floor never follows alpha(t) afterwards; the KF load sharing w(alpha(t)) does. With
+    ``config.tone_pattern = "follow"`` (the earlier rule, for comparisons) the floor follows
+    alpha delayed by T_K instead. Either way it reaches the activation only through the
+    two-stage dynamics and never jumps.
 
     Integration: at ``step(t)`` the excitation u(t) (built from sensors delayed by T_K / T_ML)
     is held over (t - dt, t] and the activation state is advanced to t; ``step`` returns a(t).
@@ -255,6 +282,9 @@ class ReflexController:
         self._rows_K = list(st.ring_K)
         self._rows_ML = list(st.ring_ML)
         self._set_gains(st.L0)
+        self._follow = self.config.tone_pattern == "follow"
+        self._wf_alpha = math.nan
+        self._update_floor(st.alpha_onset_deg if not self._follow else float(st.ring_alpha[st.pos_alpha]))
 
     def _set_gains(self, L0: np.ndarray) -> None:
         cfg = self.config
@@ -278,7 +308,7 @@ class ReflexController:
             self._w_alpha = alpha
 
     def _update_floor(self, alpha: float) -> None:
-        """Tone floor a_min·w(alpha) per part (alpha: the delayed one)."""
+        """Tone floor a_min·w(alpha) per part (alpha: alpha_onset, or the delayed one)."""
         if alpha != self._wf_alpha:
             i, f = self.tuning.locate(alpha)
             _mul(self._slopes[i], f, self._wf)
@@ -287,16 +317,25 @@ class ReflexController:
             self._wf_alpha = alpha
 
     # -- API -------------------------------------------------------------------------------------
-    def reset(self, t0: float, head_neck_vector, part_lengths, *, mlf_armed: bool = True) -> np.ndarray:
+    def reset(self, t0: float, head_neck_vector, part_lengths, *, mlf_armed: bool = True,
+              alpha_onset_deg: float | None = None) -> np.ndarray:
         """Loading onset at t0: record the onset head–neck direction, clear delay lines.
 
         ``mlf_armed=True`` (default) also arms MLF at t0 with L0 = ``part_lengths``; with
         ``False`` MLF stays silent until :meth:`arm_mlf` (a static load never arms it, SPEC §3.2).
-        N_e = N_a = a_min w(alpha_initial) (the tone floor); returns the initial activation.
+        ``alpha_onset_deg``: the posture's direction alpha_onset (deg, perturbation convention;
+        default ``config.alpha_initial_deg``): the tone floor's pattern w(alpha_onset), fixed for
+        the run (SPEC §3.3), and the alpha held until the head deviation defines one.
+        N_e = N_a = a_min w(alpha_onset) (the tone floor); returns the initial activation.
         """
         t0 = float(t0)
         if not math.isfinite(t0):
             raise ValueError(f"t0: {t0} is not finite")
+        if alpha_onset_deg is None:
+            alpha_onset_deg = self.config.alpha_initial_deg
+        alpha_onset_deg = float(alpha_onset_deg)
+        if not math.isfinite(alpha_onset_deg):
+            raise ValueError(f"alpha_onset_deg: {alpha_onset_deg} is not finite")
         h = self._vec3(head_neck_vector, "head_neck_vector")
         if math.sqrt(h[0] ** 2 + h[1] ** 2 + h[2] ** 2) == 0.0:
             raise ValueError("head_neck_vector: zero vector, its direction (theta) is undefined")
@@ -305,11 +344,11 @@ class ReflexController:
             j = int(np.flatnonzero(~(L > 0))[0])
             raise ValueError(f"part_lengths: must be > 0 for strain feedback, got {L[j]} at index {j}")
         n = self.n_parts
-        alpha = wrap_deg(self.config.alpha_initial_deg)
+        alpha = wrap_deg(alpha_onset_deg)
         self._w_alpha = math.nan
         self._wf_alpha = math.nan
         self._update_weights(alpha)
-        self._update_floor(alpha)
+        self._update_floor(alpha)  # the floor a_min w(alpha_onset): the states start on it
         armed = bool(mlf_armed)
         self._state = ControllerState(
             t=t0, step_index=0, onset=h, L0=np.array(L, dtype=float) if armed else np.full(n, np.nan),
@@ -318,9 +357,9 @@ class ReflexController:
             ring_K=np.zeros((self.n_K + 1, n)), ring_uK=np.zeros(self.n_K + 1), pos_K=0,
             ring_ML=np.zeros((self.n_ML + 1, n)), pos_ML=0,
             mlf_armed=armed, mlf_arming_time=t0 if armed else None,
-            ring_alpha=np.full(self.n_K + 1, alpha),
+            ring_alpha=np.full(self.n_K + 1, alpha), alpha_onset_deg=alpha,
         )
-        self._bind(self._state)
+        self._bind(self._state)  # sets the floor a_min w(alpha_onset)
         self._u.fill(0.0)
         if self._passive:
             self._a.fill(0.0)
@@ -420,15 +459,15 @@ class ReflexController:
             return self._a.copy()
 
         self._update_weights(alpha)
-        # alpha delay line (T_K): the tone floor uses alpha(t - T_K)
-        ra = st.ring_alpha
-        pa = st.pos_alpha
-        ra[pa] = alpha
-        pa += 1
-        if pa > self.n_K:
-            pa = 0
-        st.pos_alpha = pa
-        self._update_floor(float(ra[pa]))
+        if self._follow:  # earlier rule: the floor follows alpha(t - T_K) (alpha delay line)
+            ra = st.ring_alpha
+            pa = st.pos_alpha
+            ra[pa] = alpha
+            pa += 1
+            if pa > self.n_K:
+                pa = 0
+            st.pos_alpha = pa
+            self._update_floor(float(ra[pa]))
         u = self._u
         if self._use_K:
             uk = self._kth * theta + self._kthd * theta_dot
@@ -473,7 +512,7 @@ class ReflexController:
             else:
                 _maxi(delayed, self._lo, out=u)
             _mini(u, self._ones, out=u)
-        # u = clip(max(u_K + u_ML, a_min w(alpha(t - T_K))), 0, 1): the tone floor enters as a
+        # u = clip(max(u_K + u_ML, a_min w(alpha_onset)), 0, 1): the tone floor enters as a
         # lower bound on the excitation (u >= 0 by construction: both loops are max(0, .)).
 
         # Activation dynamics, exact exponential (ZOH) per stage.
