@@ -46,10 +46,19 @@ def test_188_parts_actuated(plant):
     assert sth[hyoid].all()
 
 
-def test_fmax_is_pcsa_share_times_half_mpa(plant):
-    parts = plant.parts
-    np.testing.assert_allclose(plant.info.elem_fmax, parts.pcsa_m2[plant.info.elem_part] * 0.5e6,
-                               rtol=1e-6)
+def test_fmax_rules_reach_the_plant(plant):
+    """Default F_max: the data's (HYOID's forces, SPEC 2.2); fmax_source = "pcsa": the reference
+    study's PCSA share x 0.5 MPa; series elements carry their part's F_max; fmax_scale on top."""
+    from neckreflex.model.data import load_model_data
+    from neckreflex.model.plant import PlantOptions
+
+    md = load_model_data()
+    part = plant.info.elem_part
+    np.testing.assert_allclose(plant.elem_fmax, np.array([p.fmax_N for p in md.parts])[part], rtol=1e-12)
+    np.testing.assert_array_equal(plant.hill.f_max, plant.elem_fmax)
+    pc = Plant(options=PlantOptions(fmax_source="pcsa", fmax_scale=0.5))
+    np.testing.assert_allclose(pc.elem_fmax, 0.5 * plant.parts.pcsa_m2[part] * 0.5e6, rtol=1e-6)
+    assert pc.fingerprint() != plant.fingerprint()
 
 
 def test_neutral_conventions(plant):
@@ -324,8 +333,8 @@ def test_support_cache_with_the_implicitfast_integrator():
     np.testing.assert_array_equal(runs[2].head_cg_m, runs[0].head_cg_m)
 
 
-def test_support_cache_is_not_used_after_an_equilibrium_start():
-    # the phase then starts from the solved equilibrium, not from reset(): never cached
+def test_support_cache_for_an_upright_run_with_a_support_phase():
+    # upright runs start from neutral too (SPEC 4.2 revised): their support phase is cached
     from neckreflex.control import ControllerConfig, ReflexController
     from neckreflex.sim.loading import UprightGravity
     from neckreflex.sim.loop import simulate
@@ -333,5 +342,6 @@ def test_support_cache_is_not_used_after_an_equilibrium_start():
     p = Plant()
     cache = {}
     ctl = ReflexController(ControllerConfig(mode="KF", a_min=0.05), dt=p.dt)
-    res = simulate(p, ctl, UprightGravity(), 0.005, support_s=0.005, support_cache=cache)
-    assert cache == {} and not res.meta["support_restored"]
+    runs = [simulate(p, ctl, UprightGravity(), 0.005, support_s=0.005, support_cache=cache) for _ in range(2)]
+    assert len(cache) == 1 and runs[1].meta["support_restored"]
+    np.testing.assert_array_equal(runs[1].head_cg_m, runs[0].head_cg_m)

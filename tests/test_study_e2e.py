@@ -36,8 +36,10 @@ def _xyz(d):
 
 def test_summary_contract(study):
     out, s = study
-    assert set(s) == {"neckreflex_version", "code_version", "mujoco_version", "preset", "parameters", "headdrop", "upright", "tuning", "strength", "timing",
-                      "warnings"}
+    assert set(s) == {"neckreflex_version", "code_version", "mujoco_version", "preset", "parameters", "headdrop", "upright",
+                      "robustness", "tuning", "strength", "timing", "warnings"}
+    # 0.3 s upright runs are too short to hold the robustness pulse at 0.5 s: not run, and said
+    assert set(s["robustness"]) == {"note"} and "not run" in s["robustness"]["note"]
     assert isinstance(s["neckreflex_version"], str) and isinstance(s["mujoco_version"], str)
     assert s["code_version"].startswith(s["neckreflex_version"])
     # the parameters every run used, at the top level: the reference set (SPEC §3 as printed)
@@ -60,10 +62,10 @@ def test_summary_contract(study):
     assert {(d, m) for d in (0.0, 90.0) for m in MODES} <= seen
     u = s["upright"]
     assert set(u) == {"duration_s", "head_cg_displacement_mm", "head_rotation_deg", "stable", "stability",
-                      "equilibrium", "run_dir"}
+                      "alpha_onset_deg", "run_dir"}
     assert set(u["stability"]) == {"stable", "late_range_mm", "end_displacement_mm", "end_rotation_deg",
                                    "max_displacement_mm"} and u["stability"]["stable"] == u["stable"]
-    assert len(u["equilibrium"]["head_cg_offset_mm"]) == 3 and u["equilibrium"]["residual_Nm"] < 1e-6
+    assert u["alpha_onset_deg"] == pytest.approx(180.0)  # the extensor pattern opposes gravity (SPEC 3.3)
     assert _xyz(u["head_cg_displacement_mm"]) and _xyz(u["head_rotation_deg"]) and isinstance(u["stable"], bool)
     assert len(s["tuning"]) == 3 * 8 * 3  # loadings 0, 90 and (mirrored) -90 from runs at 0 and 90
     for t in s["tuning"]:

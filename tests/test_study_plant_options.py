@@ -60,15 +60,15 @@ def test_reproduce_refuses_a_posture_free_a_min(tmp_path):
     assert r.returncode == 2 and "by posture" in r.stderr and not (tmp_path / "o").exists()
 
 
-def test_an_upright_run_refuses_a_head_support():
-    """Upright starts from its static equilibrium; a support weld would pull it back to neutral."""
+def test_an_upright_run_may_have_a_head_support_phase():
+    """Every run starts from neutral (SPEC 4.2 revised), so a support phase before an upright run
+    holds the head where it already is: allowed."""
     from neckreflex.experiments.runner import validate
     from neckreflex.experiments.scenario import Scenario
 
     validate(Scenario(posture="upright"))
+    validate(Scenario(posture="upright", support_s=0.1))
     validate(Scenario(posture="lying", support_s=0.1))
-    with pytest.raises(ValueError, match="support_s"):
-        validate(Scenario(posture="upright", support_s=0.1))
 
 
 def test_synergy_check_uses_the_given_tuning_table():

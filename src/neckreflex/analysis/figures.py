@@ -94,6 +94,27 @@ def plot_headdrop_grid(runs: dict, directions, folder: Path) -> list[Path]:
     return save(fig, Path(folder) / "headdrop_displacement")
 
 
+def plot_upright(runs: dict, folder: Path, *, window_s: float = 0.5) -> list[Path]:
+    """Upright runs from neutral: head CG displacement from neutral (x anterior, z inferior, mm)
+    and head flexion (deg) against time, one line per run (``runs``: label -> kinematics),
+    with the SPEC §4.2 settling window (last ``window_s``) shaded."""
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    t_end = 0.0
+    for label, kin in runs.items():
+        t = np.asarray(kin["time_s"])
+        t_end = max(t_end, float(t[-1]))
+        axes[0].plot(t, kin["head_dx_mm"], label=label)
+        axes[1].plot(t, kin["head_dz_mm"], label=label)
+        axes[2].plot(t, kin["head_flexion_deg"], label=label)
+    for ax, yl in zip(axes, ("head CG x from neutral (mm, + anterior)", "head CG z from neutral (mm, + down)",
+                             "head flexion from neutral (deg)")):
+        ax.axvspan(t_end - window_s, t_end, color="0.9", zorder=0)
+        ax.set(xlabel="time (s)", ylabel=yl)
+    axes[0].legend(frameon=False, fontsize=8)
+    fig.suptitle("Upright from HYOID's neutral posture, 1 g; shaded: the settling window of SPEC §4.2", fontsize=10)
+    return save(fig, Path(folder) / "upright")
+
+
 def plot_tuning_polar(tuning_rows: list[dict], folder: Path, pattern=None) -> list[Path]:
     """Polar spatial-tuning plots per mode (activation at 110 ms vs perturbation direction).
 

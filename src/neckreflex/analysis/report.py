@@ -44,30 +44,30 @@ figcaption{font-size:13px;color:#555}
 """
 
 
-def upright_findings(upright: dict) -> list[str]:
-    """Findings text about the upright run, from its numbers (HTML fragments)."""
+def _num(x: float) -> str:
+    """A readable number: one decimal from 0.1 up, two significant digits below."""
+    return f"{x:.1f}" if abs(x) >= 0.1 or x != x else f"{x:.2g}"
+
+
+def _settle_text(st: dict) -> str:
+    return (f"head CG range {_num(st.get('late_range_mm', float('nan')))} mm over the last 0.5 s, "
+            f"{st.get('end_displacement_mm', float('nan')):.1f} mm and {st.get('end_rotation_deg', float('nan')):.1f}° "
+            f"from neutral at the end, largest excursion {st.get('max_displacement_mm', float('nan')):.1f} mm")
+
+
+def upright_findings(upright: dict, robustness: dict | None = None) -> list[str]:
+    """Findings text about the upright runs (from neutral; SPEC §4.2), from their numbers (HTML)."""
     out = []
-    eq = upright.get("equilibrium")
-    if eq:
-        dx, _, dz = eq["head_cg_offset_mm"]
-        ry = eq["head_rotation_deg"][1]
-        out.append(f"The upright run starts from the static equilibrium of gravity, the passive joints and the "
-                   f"resting tone: the head CG is {abs(dx):.1f} mm {'posterior' if dx < 0 else 'anterior'} and "
-                   f"{abs(dz):.1f} mm {'lower' if dz > 0 else 'higher'} than in HYOID's neutral posture, the head "
-                   f"{abs(ry):.1f}° {'extended' if ry > 0 else 'flexed'} (a tone that pulls the head back is a finding "
-                   f"of this model, docs/study.md).")
     st = upright.get("stability") or {}
-    if upright["stable"]:
-        out.append(f"The upright KMLF run is stable by the SPEC §4.2 rule (head CG range {st.get('late_range_mm', 0):.2g} mm "
-                   f"over the last 0.5 s, {st.get('end_displacement_mm', 0):.2g} mm and {st.get('end_rotation_deg', 0):.2g}° "
-                   f"from the start). MLF is never armed in static gravity. This says only that the equilibrium is "
-                   f"held when nothing perturbs it: in the stability evidence of docs/study.md (a 0.1 g pulse), no "
-                   f"tested k_θ̇/damping combination settled with the shipped rules.")
-    else:
-        out.append(f"The upright KMLF run is <b>not</b> stable by the SPEC §4.2 rule: head CG range "
-                   f"{st.get('late_range_mm', float('nan')):.1f} mm over the last 0.5 s, "
-                   f"{st.get('end_displacement_mm', float('nan')):.1f} mm and {st.get('end_rotation_deg', float('nan')):.1f}° "
-                   f"from the start (docs/study.md discusses why).")
+    verdict = "settles" if upright["stable"] else "<b>does not settle</b>"
+    out.append(f"Upright from HYOID's neutral posture, gravity on at t = 0, KMLF (MLF never armed in static "
+               f"gravity): the head {verdict} by the SPEC §4.2 rule (range &lt; 2 mm, within 15 mm and 5° of "
+               f"neutral): {_settle_text(st)}.")
+    for preset, rb in (robustness or {}).items():
+        v = "settles again" if rb["stable"] else "<b>does not settle</b>"
+        out.append(f"With the 0.1 g, 100 ms T1 pulse at 0.5 s (head thrown forward, MLF armed by it), "
+                   f"<code>{html.escape(preset)}</code> parameter set: the head {v} by the end of the run: "
+                   f"{_settle_text(rb.get('stability') or {})}.")
     return out
 
 
@@ -92,7 +92,7 @@ def headdrop_findings(results: list[dict]) -> list[str]:
 
 
 def write_report(path: Path, *, summary, peak_rows, strength_rows, upright, upright_rows, symmetry, results,
-                 plan, provenance, tuning_origin) -> Path:
+                 plan, provenance, tuning_origin, robustness=None) -> Path:
     path = Path(path)
     folder = path.parent
     t = summary["timing"]
@@ -115,7 +115,7 @@ def write_report(path: Path, *, summary, peak_rows, strength_rows, upright, upri
         sym_html = ("<p>Loading −90° vs the mirror image of loading +90° (KMLF): maximum absolute deviation over "
                     "time per column. The negative directions of the study are taken from the positive ones by this "
                     "symmetry.</p>" + _table([{"column": k, "max_abs_deviation": v} for k, v in dev.items()], "{:.2e}"))
-    findings = upright_findings(upright) + headdrop_findings(results)
+    findings = upright_findings(upright, robustness) + headdrop_findings(results)
     by = {}
     for e in summary["headdrop"]:
         by.setdefault(e["direction_deg"], {})[e["mode"]] = e["peak_resultant_displacement_mm"]
@@ -147,6 +147,10 @@ def write_report(path: Path, *, summary, peak_rows, strength_rows, upright, upri
         _fig(folder, "tuning_polar", "Activation of the 8 left tuning muscles at 110 ms vs perturbation direction, per mode."),
         _fig(folder, "tuning_kf_vs_pattern", "KF activation at 110 ms vs the implemented (reconstructed) tuning pattern, each normalised to its maximum."),
         "<h2>Upright posture</h2>",
+        "<p>Every upright run starts from HYOID's neutral posture with gravity on at t = 0 (SPEC §4.2); "
+        "the tone's pattern is the one that opposes gravity's moment at neutral, fixed at onset (SPEC §3.3). "
+        "The pulse runs add the robustness perturbation of SPEC §4.2 for both parameter sets.</p>",
+        _fig(folder, "upright", "Head CG displacement and head flexion from neutral, upright runs."),
         _table(upright_rows, "{:.2f}"),
         "<h2>Isometric strength at C7–T1</h2>",
         _table(strength_rows) if strength_rows else "<p><em>not computed</em></p>",

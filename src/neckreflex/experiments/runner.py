@@ -79,11 +79,6 @@ def validate(scn: Scenario):
     from neckreflex.control import ReflexController
 
     loading = make_loading(scn)
-    if getattr(loading, "equilibrium_start", False) and scn.support_effective_s > 0:
-        raise ValueError(
-            f"scenario field 'support_s' = {scn.support_effective_s:g}: this run starts from the static "
-            "equilibrium of gravity, passive joints and tone (upright); a head support would hold the head "
-            "at the neutral pose instead and release it unbalanced; use support_s = 0")
     try:
         plant_options(scn)  # bad plant options fail here, before any simulation
     except ValueError as exc:
@@ -198,7 +193,7 @@ def run_summary(out: RunOutput) -> dict:
         "loading": r.meta.get("loading"),
         "controller": r.meta.get("controller"),
         "plant": r.meta.get("plant"),
-        "equilibrium": r.meta.get("equilibrium"),
+        "alpha_onset_deg": r.meta.get("alpha_onset_deg"),
         "mlf_arming_time_s": r.meta.get("mlf_arming_time_s"),
         "metrics": out.metrics,
         "warnings": list(out.warnings),

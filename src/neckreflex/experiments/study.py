@@ -37,6 +37,10 @@ POSTURE_POINTS = ("torso", "C7", "C6", "C5", "C4", "C3", "C2", "C1", "skull")
 #: Every run is sampled at TUNING_TIME_S (spatial tuning) and at POSTURE_TIME_S (posture, the
 #: nearest sample): no run may be shorter than the tuning sample time.
 MIN_RUN_S = TUNING_TIME_S
+#: upright robustness runs (SPEC §4.2): both parameter sets, the packaged 0.1 g pulse at 0.5 s;
+#: the shortest run that holds the pulse (0.5–0.6 s) and a 0.5 s settling window after it
+ROBUSTNESS_PRESETS = ("reference", "calibrated")
+ROBUSTNESS_MIN_S = 1.1
 
 
 @dataclass(frozen=True)
@@ -49,11 +53,19 @@ class StudyPlan:
     controller: tuple = ()  # (key, value) overrides applied to every run
     plant: tuple = ()  # (key, value) PlantOptions overrides applied to every run (and to strength)
     preset: str = "reference"  # named parameter set of every run (neckreflex.presets)
+    #: the upright robustness runs (SPEC §4.2: the 0.1 g pulse at 0.5 s, both parameter sets);
+    #: run only when the upright duration holds the pulse and a settling window after it
+    robustness: bool = True
 
     @classmethod
     def quick(cls) -> "StudyPlan":
-        """Same structure, shorter runs (head drops 250 ms, upright 0.5 s)."""
-        return cls(headdrop_duration_s=0.25, upright_duration_s=0.5)
+        """Same structure, shorter head drops (250 ms); the upright runs keep their 2 s (SPEC
+        §4.2 judges the settling over the last 0.5 s of 2 s; they are cheap)."""
+        return cls(headdrop_duration_s=0.25)
+
+    @property
+    def robustness_runs(self) -> bool:
+        return self.robustness and self.upright_duration_s >= ROBUSTNESS_MIN_S - 1e-9
 
     def __post_init__(self) -> None:
         for name in ("headdrop_duration_s", "upright_duration_s"):
@@ -95,6 +107,13 @@ class StudyPlan:
                                 duration_s=self.headdrop_duration_s, controller=ctl, plant=pl, preset=self.preset))
         out.append(Scenario(name="upright_KMLF", mode="KMLF", posture="upright",
                             duration_s=self.upright_duration_s, controller=ctl, plant=pl, preset=self.preset))
+        if self.robustness_runs:
+            from neckreflex.sim.loading import robustness_pulse_path
+
+            for preset in ROBUSTNESS_PRESETS:
+                out.append(Scenario(name=f"upright_pulse_KMLF_{preset}", mode="KMLF", posture="upright",
+                                    duration_s=self.upright_duration_s, pulse_file=robustness_pulse_path(),
+                                    controller=ctl, plant=pl, preset=preset))
         return out
 
 
@@ -163,7 +182,7 @@ def _run_one(args):
         "kin": out.kinematics,
         "metrics": out.metrics,
         "tuning_act": act,
-        "equilibrium": res.meta.get("equilibrium"),
+        "alpha_onset_deg": res.meta.get("alpha_onset_deg"),
         "tuning_time_s": float(res.time_s[it]),
         "posture_mm": posture,
         "posture_time_s": float(res.time_s[ip]),
@@ -215,19 +234,19 @@ def mirror_deviation(kin_a: dict, kin_b: dict) -> dict:
     return out
 
 
-#: Upright stability rule (SPEC §4.2): head CG range over the last 0.5 s, final head CG
-#: displacement and final head rotation from the start (the static equilibrium).
+#: Upright stability rule (SPEC §4.2, revised): head CG range over the last 0.5 s, final head
+#: CG displacement and final head rotation from the start, which is HYOID's neutral posture.
 UPRIGHT_LATE_WINDOW_S = 0.5
 UPRIGHT_MAX_LATE_RANGE_MM = 2.0
 UPRIGHT_MAX_DISPLACEMENT_MM = 15.0
-UPRIGHT_MAX_ROTATION_DEG = 3.0
+UPRIGHT_MAX_ROTATION_DEG = 5.0
 
 
 def upright_stability(kin: dict) -> dict:
     """The SPEC §4.2 rule on a kinematics table: ``stable`` and the numbers behind it.
 
     late range: the largest distance between two head CG positions in the last 0.5 s (the
-    whole run if it is shorter); displacement/rotation: at the end, from the start.
+    whole run if it is shorter); displacement/rotation: at the end, from the start (neutral).
     """
     t = np.asarray(kin["time_s"])
     disp = np.stack([kin["head_dx_mm"], kin["head_dy_mm"], kin["head_dz_mm"]], axis=1)
@@ -260,7 +279,7 @@ def upright_summary(r: dict) -> dict:
         "stable": rule["stable"],
         "stability": rule,
         "late_drift_mm": drift_late,
-        "equilibrium": r.get("equilibrium"),
+        "alpha_onset_deg": r.get("alpha_onset_deg"),
         "run_dir": r["run_dir"],
     }
 
@@ -392,7 +411,8 @@ def assemble(results, plan, tmp: Path, out_dir: Path, wall0: float, *, with_stre
     from neckreflex.analysis import figures, report
 
     runs = {(r["scenario"].direction_deg, r["scenario"].mode): r for r in results if r["scenario"].posture == "lying"}
-    upright = next(r for r in results if r["scenario"].posture == "upright")
+    upright = next(r for r in results if r["scenario"].name == "upright_KMLF")
+    pulse_runs = {r["scenario"].preset: r for r in results if r["scenario"].name.startswith("upright_pulse_")}
     figdir = tmp / "figures"
     tabdir = tmp / "tables"
     figdir.mkdir()
@@ -428,6 +448,8 @@ def assemble(results, plan, tmp: Path, out_dir: Path, wall0: float, *, with_stre
                 postures[(d, "neutral")] = runs[(d, m)]["neutral_mm"]
     if postures:
         figures.plot_posture(postures, figdir, posture_t * 1e3)
+    figures.plot_upright({"KMLF, no pulse": upright["kin"],
+                          **{f"KMLF, pulse, {p}": r["kin"] for p, r in pulse_runs.items()}}, figdir)
     try:
         from neckreflex.model.passive import plot_passive_curves
 
@@ -455,14 +477,17 @@ def assemble(results, plan, tmp: Path, out_dir: Path, wall0: float, *, with_stre
     up_rows += [{"quantity": f"head r{a} (deg, J211)", "value": up["head_rotation_deg"][a]} for a in "xyz"]
     up_rows += [{"quantity": "head CG range over the last 0.5 s (mm)", "value": up["stability"]["late_range_mm"]},
                 {"quantity": "drift over the last part of the run (mm)", "value": up["late_drift_mm"]},
-                {"quantity": "stable (SPEC §4.2: range < 2 mm, within 15 mm and 3° of the start)",
+                {"quantity": "stable (SPEC §4.2: range < 2 mm, within 15 mm and 5° of neutral)",
                  "value": str(up["stable"])}]
-    eq = up.get("equilibrium")
-    if eq:
-        up_rows += [{"quantity": f"start (static equilibrium) head CG from neutral d{a} (mm)",
-                     "value": eq["head_cg_offset_mm"][k]} for k, a in enumerate("xyz")]
-        up_rows += [{"quantity": f"start (static equilibrium) head rotation from neutral r{a} (deg, J211)",
-                     "value": eq["head_rotation_deg"][k]} for k, a in enumerate("xyz")]
+    robustness = {p: upright_summary(r) for p, r in pulse_runs.items()}
+    for p, rb in robustness.items():
+        st = rb["stability"]
+        up_rows += [
+            {"quantity": f"pulse run ({p} set): head CG range over the last 0.5 s (mm)", "value": st["late_range_mm"]},
+            {"quantity": f"pulse run ({p} set): head CG from neutral at the end (mm)", "value": st["end_displacement_mm"]},
+            {"quantity": f"pulse run ({p} set): head rotation from neutral at the end (deg)", "value": st["end_rotation_deg"]},
+            {"quantity": f"pulse run ({p} set): largest head CG excursion (mm)", "value": st["max_displacement_mm"]},
+            {"quantity": f"pulse run ({p} set): settled (SPEC §4.2 rule)", "value": str(rb["stable"])}]
     write_rows_csv(tabdir / "upright.csv", up_rows)
     (tabdir / "upright.md").write_text(markdown_table(up_rows))
     strength_rows = []
@@ -496,20 +521,26 @@ def assemble(results, plan, tmp: Path, out_dir: Path, wall0: float, *, with_stre
                                "shown are the upright run's"},
         "headdrop": headdrop,
         "upright": {k: up[k] for k in ("duration_s", "head_cg_displacement_mm", "head_rotation_deg", "stable",
-                                       "stability", "equilibrium", "run_dir")},
+                                       "stability", "alpha_onset_deg", "run_dir")},
+        # SPEC §4.2 robustness: the same upright run with the 0.1 g pulse at 0.5 s, per parameter set
+        "robustness": {p: {k: rb[k] for k in ("duration_s", "head_cg_displacement_mm", "head_rotation_deg",
+                                               "stable", "stability", "run_dir")} for p, rb in robustness.items()}
+        or {"note": f"not run (needs an upright duration >= {ROBUSTNESS_MIN_S:g} s)"},
         "tuning": tun,
         "strength": None if strength is None else {k: strength[k] for k in (
             "flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm", "synergy_flexion_Nm",
             "synergy_extension_Nm")},
         "warnings": [f"{r['scenario'].name}: {w}" for r in results for w in r.get("warnings", [])]
-        + ([] if up["stable"] else ["upright_KMLF: the upright run did not settle (see report)"]),
+        + ([] if up["stable"] else ["upright_KMLF: the upright run did not settle (see report)"])
+        + [f"upright_pulse_KMLF_{p}: the upright run did not settle after the 0.1 g pulse (see report)"
+           for p, rb in robustness.items() if not rb["stable"]],
         "timing": {"wall_s": wall, "simulations": len(results),
                    "simulated_s": float(sum(r["simulated_s"] for r in results))},
     }
     write_json(tmp / "summary.json", summary)
     report.write_report(
         tmp / "report.html", summary=summary, peak_rows=peak_rows, strength_rows=strength_rows,
-        upright=up, upright_rows=up_rows, symmetry=symmetry, results=results, plan=plan, provenance=prov,
+        upright=up, robustness=robustness, upright_rows=up_rows, symmetry=symmetry, results=results, plan=plan, provenance=prov,
         tuning_origin=f"{table.label} ({table.origin})",
     )
     return summary

@@ -12,9 +12,9 @@ Each loading also declares, as data, what the step loop needs to know about it (
   feedback (MLF), or ``None`` for a static load that never arms it. Head drop: the support
   release at t = 0; pulse: the first instant its acceleration becomes non-zero; upright in
   static gravity: none.
-* ``equilibrium_start``: whether the run starts from the static equilibrium of the constant
-  part of the field, the passive structures and the resting tone (upright), instead of the
-  neutral posture (a lying head drop starts on its support).
+* ``tone_field``: the static field the posture holds before the loading (upright: gravity),
+  whose moment the resting tone's pattern opposes (SPEC §3.3), or ``None`` when the head rests
+  on a support (lying). Every run starts from the neutral posture (SPEC §4.2 revised).
 """
 
 from __future__ import annotations
@@ -45,7 +45,9 @@ class TransverseGravity:
     constant = True
     #: the head support vanishes at t = 0: the dynamic onset that arms MLF
     dynamic_onset_s = 0.0
-    equilibrium_start = False
+    #: lying with the head on its support: no posture field; the tone pattern is the
+    #: controller's documented neutral choice
+    tone_field = None
 
     def field(self, t: float) -> np.ndarray:
         phi = math.radians(self.direction_deg)
@@ -68,10 +70,10 @@ class UprightGravity:
     constant = True
     #: static gravity: no dynamic loading, MLF is never armed (SPEC §3.2)
     dynamic_onset_s = None
-    equilibrium_start = True
 
-    def static_field(self) -> np.ndarray:
-        """The constant field the starting equilibrium is solved for, m/s²."""
+    @property
+    def tone_field(self) -> np.ndarray:
+        """The field the upright posture holds: gravity (the tone opposes its moment), m/s²."""
         return self.field(0.0)
 
     def field(self, t: float) -> np.ndarray:
@@ -129,13 +131,10 @@ class TorsoPulse:
         return float(self.time_s[i - 1] if i > 0 else self.time_s[0])
 
     @property
-    def equilibrium_start(self) -> bool:
-        """Start from the static equilibrium when a constant gravity acts (upright pulse runs)."""
-        return bool(np.any(np.asarray(self.gravity, dtype=float) != 0.0))
-
-    def static_field(self) -> np.ndarray:
-        """The constant field (gravity) the starting equilibrium is solved for, m/s²."""
-        return np.asarray(self.gravity, dtype=float).copy()
+    def tone_field(self) -> np.ndarray | None:
+        """The constant gravity the posture holds before the pulse (upright), or ``None``."""
+        g = np.asarray(self.gravity, dtype=float)
+        return g.copy() if np.any(g != 0.0) else None
 
     def field(self, t: float) -> np.ndarray:
         ts = self.time_s
@@ -210,3 +209,35 @@ def read_pulse_csv(path: str | Path, *, gravity=(0.0, 0.0, G)) -> TorsoPulse:
         raise ValueError(f"pulse file {path}: need at least 2 samples, got {len(data)}")
     arr = np.array(data)
     return TorsoPulse(arr[:, 0], arr[:, 1:] * scale, gravity=tuple(gravity), source=str(path))
+
+
+#: The upright robustness perturbation (SPEC §4.2): a 0.1 g, 100 ms half-sine T1 acceleration
+#: backward (−x, J211) starting at 0.5 s, which throws the head forward. Sampled every 1 ms.
+ROBUSTNESS_PULSE = {"peak_g": 0.1, "start_s": 0.5, "duration_s": 0.1, "axis": "x", "sign": -1.0,
+                    "end_record_s": 2.0, "sample_s": 1e-3}
+#: Packaged copy of that pulse as a CSV (``neckreflex/data``), for ``--pulse`` and the study.
+ROBUSTNESS_PULSE_FILE = "upright_pulse_0p1g_0p5s.csv"
+
+
+def half_sine_pulse_csv(peak_g: float, start_s: float, duration_s: float, *, axis: str = "x",
+                        sign: float = -1.0, end_record_s: float = 2.0, sample_s: float = 1e-3) -> str:
+    """CSV text (``time_s,ax,ay,az``, m/s², J211) of a half-sine T1 acceleration pulse:
+    ``sign``·peak_g·g·sin(π (t − start)/duration) on ``axis`` for start < t < start + duration,
+    zero elsewhere, sampled every ``sample_s`` from 0 to ``end_record_s``."""
+    n = int(round(end_record_s / sample_s))
+    k = "xyz".index(axis)
+    lines = ["time_s,ax,ay,az"]
+    for i in range(n + 1):
+        t = round(i * sample_s, 9)
+        a = [0.0, 0.0, 0.0]
+        if start_s < t < start_s + duration_s:
+            a[k] = sign * peak_g * G * math.sin(math.pi * (t - start_s) / duration_s)
+        lines.append(f"{t:g}," + ",".join("0" if v == 0.0 else f"{v:.9g}" for v in a))
+    return "\n".join(lines) + "\n"
+
+
+def robustness_pulse_path() -> str:
+    """Path of the packaged robustness pulse CSV (SPEC §4.2; ``ROBUSTNESS_PULSE``)."""
+    from importlib import resources
+
+    return str(resources.files("neckreflex").joinpath("data", ROBUSTNESS_PULSE_FILE))

@@ -2,13 +2,16 @@
 
 Timeline of a run:
 
-0. Start posture: neutral, or, when the loading declares ``equilibrium_start`` (upright in
-   gravity), the static equilibrium of its constant field, the passive structures and the
-   resting tone (``plant.static_equilibrium``, SPEC §4.2); ``SimResult.meta["equilibrium"]``
-   records how far it is from neutral.
+0. Start posture: always the plant's neutral posture (HYOID's; SPEC §4.2 revised: an upright
+   run starts there with gravity on at t = 0, never from a static equilibrium). The tone's
+   pattern belongs to the posture (SPEC §3.3): when the loading declares the static field the
+   posture holds before the loading (``tone_field``: gravity, upright), the controller's
+   alpha_onset is the alpha that opposes that field's moment at neutral
+   (``control.gravity_opposing_alpha_deg``); otherwise (a lying head on its support) the
+   controller's documented neutral choice. ``SimResult.meta["alpha_onset_deg"]`` records it.
 1. ``t ∈ [−support_s, 0)``: head support phase. The head is held to the torso (the plant's
    support constraint), the load already acts and the muscles hold their resting tone (the
-   controller's tone floor a_min·w(α_initial)); the vertebrae settle under load and tone.
+   controller's tone floor a_min·w(α_onset)); the vertebrae settle under load and tone.
 2. ``t = 0``: loading onset. The support vanishes; the controller is reset with the onset
    state (head–neck direction). MLF is armed (L0 = the part lengths then) at the loading's
    declared ``dynamic_onset_s`` (SPEC §3.2): at t = 0 for a head drop, at the first non-zero
@@ -138,22 +141,21 @@ def simulate(
 
     plant.reset()
     plant.set_head_support(False)  # a reused plant never carries support over from another run
-    # --- support phase -------------------------------------------------------------------
-    tone = np.array(controller.reset(-n_support * dt, plant.head_neck_vector(), plant.part_lengths()), dtype=float)
-    equilibrium = None
+    # --- tone pattern of the posture (SPEC §3.3) and support phase ------------------------
+    tone_field = getattr(loading, "tone_field", None)
+    alpha_onset = None
+    if tone_field is not None:
+        from neckreflex.control.controller import gravity_opposing_alpha_deg
+
+        alpha_onset = gravity_opposing_alpha_deg(plant.head_neck_vector(), tone_field)
+    onset_kw = {} if alpha_onset is None else {"alpha_onset_deg": alpha_onset}
+    tone = np.array(controller.reset(-n_support * dt, plant.head_neck_vector(), plant.part_lengths(),
+                                     **onset_kw), dtype=float)
     support_restored = False
-    if getattr(loading, "equilibrium_start", False):
-        solve = getattr(plant, "static_equilibrium", None)
-        if solve is None:
-            raise ValueError("this loading starts from the static equilibrium, which the plant cannot solve")
-        plant.set_gravity(loading.static_field())
-        equilibrium = solve(tone)
-        equilibrium = {k: v for k, v in equilibrium.items() if k != "q"} | {
-            "q_rad": np.asarray(equilibrium["q"]).tolist()}
     plant.set_gravity(loading.field(0.0))
     if n_support:
         key = fp = None
-        cacheable = (support_cache is not None and equilibrium is None  # the phase starts from reset()
+        cacheable = (support_cache is not None  # the phase starts from reset(): a pure function of the key
                      and all(hasattr(plant, n) for n in ("snapshot", "restore", "fingerprint")))
         if cacheable:
             fp = plant.fingerprint()
@@ -175,7 +177,8 @@ def simulate(
         plant.set_head_support(False)
 
     # --- onset ---------------------------------------------------------------------------
-    a = controller.reset(0.0, plant.head_neck_vector(), plant.part_lengths(), mlf_armed=arm_k == 0)
+    a = controller.reset(0.0, plant.head_neck_vector(), plant.part_lengths(), mlf_armed=arm_k == 0,
+                         **onset_kw)
     head0 = plant.head_cg().copy()
     n_rec = n_steps // stride + 1
     names = RECORDED_BODIES
@@ -281,6 +284,7 @@ def simulate(
         dt_s=dt,
         support_s=n_support * dt,
         wall_s=wall,
-        meta={"equilibrium": equilibrium, "support_restored": support_restored,
+        meta={"alpha_onset_deg": getattr(getattr(controller, "state", None), "alpha_onset_deg", alpha_onset),
+              "support_restored": support_restored,
               "mlf_arming_time_s": None if arm_k is None or arm_k > n_steps else round(arm_k * dt, 9)},
     )
