@@ -140,7 +140,17 @@ def test_cli_json_has_the_four_keys(tmp_path):
     assert res.exit_code == 0, res.output
     d = json.loads(out.read_text())
     for k in ("flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm"):
-        assert isinstance(d[k], float), k
+        assert isinstance(d[k], float), k  # the locked protocol keeps its keys
+        assert isinstance(d["whole_neck"][k], float), k
+    for k in ("synergy_flexion_Nm", "synergy_extension_Nm"):
+        assert d["whole_neck"][k] == d[k]
+    wn = d["whole_neck"]
+    assert wn["force_point"] == "head_cg" and "head CG" in wn["force_point_source"]
+    for ex in ("flexion", "extension", "lateral_bending_right", "axial_rotation_right"):
+        shares = wn["exertions"][ex]["by_muscle"]
+        assert sum(v["share"] for v in shares.values()) == pytest.approx(1.0, rel=1e-9)
+    sens = wn["point_sensitivity"]
+    assert sens["shift_m"] == 0.03 and set(sens) >= {"point_up", "point_down", "point_anterior", "point_posterior"}
 
 
 def test_joint_centre_moment_is_moment_arm_times_force(result):
@@ -153,3 +163,97 @@ def test_joint_centre_moment_is_moment_arm_times_force(result):
         right = part[:-2] + "_R"
         tot += ma[right]["fmax_N"] * -ma[right]["C7_T1"]["model_m"]["fe"]
     assert ex["moment_about_C7_T1_joint_centre_Nm"] == pytest.approx(tot, rel=1e-9)
+
+
+# ---------------------------------------------------------------- whole neck (SPEC 4.4 b)
+@pytest.fixture(scope="module")
+def whole():
+    from neckreflex.model.plant import Plant
+    from neckreflex.model.strength import whole_neck_strength
+
+    p = Plant()
+    return p, whole_neck_strength(p)
+
+
+def _lp_activations(p, name, offset=(0.0, 0.0, 0.0)):
+    """The LP's matrices of one exertion (part generalized forces, support, constant terms)."""
+    from neckreflex.model.strength import _whole_neck_matrices
+
+    G, ext, const, P = _whole_neck_matrices(p, offset, False)
+    return G, ext[name], const, P
+
+
+def test_whole_neck_equilibrium_checked_independently(whole):
+    """At the reported support force, activations exist that put every joint DOF in equilibrium,
+    checked with the plant's own static residual (Hill law at lambda = 1) and MuJoCo's mj_applyFT
+    for the support force (neither is what the LP was built from)."""
+    import mujoco
+    from scipy.optimize import linprog
+
+    from neckreflex.model.builder import WORLD_TO_J211
+
+    p, r = whole
+    for name, d in (("flexion", (-1.0, 0, 0)), ("extension", (1.0, 0, 0)), ("lateral_bending_right", (0, -1.0, 0))):
+        s_max = r["exertions"][name]["support_force_N"]
+        G, g_ext, const, P = _lp_activations(p, name)
+        n = G.shape[1]
+        # activations holding s_max (any feasible point)
+        sol = linprog(np.zeros(n), A_eq=G, b_eq=-(const + g_ext * s_max), bounds=[(0, 1)] * n, method="highs")
+        assert sol.status == 0
+        a = sol.x
+        p.reset()
+        p.set_gravity([0.0, 0.0, 0.0])
+        q0 = p.joint_coordinates().ravel()
+        res = p.static_residual(q0, a)  # passive + muscles (+ zero gravity) at neutral
+        f_world = WORLD_TO_J211 @ (np.asarray(d, float) * s_max)
+        qf = np.zeros(p.model.nv)
+        mujoco.mj_applyFT(p.model, p.data, f_world, np.zeros(3), WORLD_TO_J211 @ P, p.info.body_id["skull"], qf)
+        assert np.max(np.abs(res + qf)) < 1e-6, name
+        p.reset()
+
+
+def test_whole_neck_force_is_the_largest(whole):
+    """1 % more support force cannot be held: no activations 0 <= a <= 1 balance every DOF."""
+    from scipy.optimize import linprog
+
+    p, r = whole
+    for name in ("flexion", "extension", "lateral_bending_right", "axial_rotation_right"):
+        e = r["exertions"][name]
+        s_max = e.get("support_force_N", e.get("support_moment_Nm"))
+        G, g_ext, const, _ = _lp_activations(p, name)
+        n = G.shape[1]
+        for f, ok in ((0.99, 0), (1.01, 2)):  # 2: infeasible
+            sol = linprog(np.zeros(n), A_eq=G, b_eq=-(const + g_ext * s_max * f), bounds=[(0, 1)] * n,
+                          method="highs")
+            assert sol.status == ok, (name, f, sol.message)
+
+
+def test_whole_neck_moment_closed_form_and_symmetry(whole):
+    """A horizontal support force s at P: its moment about the resolution point O is s times the
+    vertical lever (flexion/extension) and the lateral one mirrors; left = right."""
+    p, r = whole
+    P, O = np.array(r["force_point_j211_m"]), np.array(r["resolution_point_j211_m"])
+    ex = r["exertions"]
+    for name in ("flexion", "extension"):
+        assert ex[name]["moment_Nm"] == pytest.approx(ex[name]["support_force_N"] * (O[2] - P[2]), rel=1e-12)
+    lb = ex["lateral_bending_right"]
+    assert lb["moment_Nm"] == pytest.approx(lb["support_force_N"] * (O[2] - P[2]), rel=1e-12)
+    for a, b in (("lateral_bending_right", "lateral_bending_left"), ("axial_rotation_right", "axial_rotation_left")):
+        assert ex[a]["moment_Nm"] == pytest.approx(ex[b]["moment_Nm"], rel=1e-6)
+    assert r["gravity_included"] is False
+    for e in ex.values():
+        assert e["equilibrium_residual_Nm"] < 1e-6
+
+
+def test_whole_neck_is_below_the_locked_spine_and_moves_with_the_rule(whole):
+    """Holding every joint costs strength compared with a rigid spine; the F_max rule matters
+    (the reference's PCSA x 0.5 MPa gives other whole-neck numbers)."""
+    from neckreflex.model.plant import Plant, PlantOptions
+    from neckreflex.model.strength import whole_neck_strength
+
+    p, r = whole
+    locked = strength(p, whole_neck=False)
+    for k in ("flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm"):
+        assert 0 < r[k] < locked[k], k
+    pc = whole_neck_strength(Plant(options=PlantOptions(fmax_source="pcsa")), with_shares=False)
+    assert abs(pc["extension_Nm"] - r["extension_Nm"]) > 1.0

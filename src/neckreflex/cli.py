@@ -179,8 +179,10 @@ def reproduce(
                f"report: {out / 'report.html'}")
     if summary.get("strength"):
         s = summary["strength"]
-        typer.echo(f"strength at C7-T1: flexion {s['flexion_Nm']:.1f} Nm, extension {s['extension_Nm']:.1f} Nm, "
-                   f"lateral bending {s['lateral_bending_Nm']:.1f} Nm, axial rotation {s['axial_rotation_Nm']:.1f} Nm")
+        for label, d in (("whole neck", s["whole_neck"]), ("spine locked", s)):
+            typer.echo(f"strength at C7-T1 ({label}): flexion {d['flexion_Nm']:.1f} Nm, extension "
+                       f"{d['extension_Nm']:.1f} Nm, lateral bending {d['lateral_bending_Nm']:.1f} Nm, "
+                       f"axial rotation {d['axial_rotation_Nm']:.1f} Nm")
     _print_study_warnings(summary.get("warnings", []))
 
 

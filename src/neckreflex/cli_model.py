@@ -67,29 +67,38 @@ def strength(
         check_json_file(json_out, force=force)  # before the computation
     route_mujoco_warnings()
     r = compute()
+    wn = r["whole_neck"]
     con = Console()
     t = Table(title="Isometric strength at C7-T1 (N m), model vs male volunteers (mean ± SD)")
     t.add_column("exertion")
-    t.add_column("model")
+    t.add_column("whole neck")
+    t.add_column("spine locked")
     for v in VOLUNTEERS:
         t.add_column(v)
-    rows = (("flexion", "flexion", r["flexion_Nm"]), ("extension", "extension", r["extension_Nm"]),
-            ("lateral bending (R)", "lateral_bending", r["lateral_bending_Nm"]),
-            ("axial rotation (R)", "axial_rotation", r["axial_rotation_Nm"]))
-    for label, key, val in rows:
+    rows = (("flexion", "flexion", "flexion_Nm"), ("extension", "extension", "extension_Nm"),
+            ("lateral bending (R)", "lateral_bending", "lateral_bending_Nm"),
+            ("axial rotation (R)", "axial_rotation", "axial_rotation_Nm"))
+    for label, key, k in rows:
         cells = []
         for v in VOLUNTEERS.values():
             cells.append(f"{v[key][0]} ± {v[key][1]}" if key in v else "–")
-        t.add_row(label, f"{val:.1f}", *cells)
+        t.add_row(label, f"{wn[k]:.1f}", f"{r[k]:.1f}", *cells)
     con.print(t)
-    for ex, e in r["exertions"].items():
+    con.print("whole neck (SPEC 4.4 b, compared with volunteers): every joint in equilibrium, force at the "
+              f"{wn['force_point'].replace('_', ' ')}; spine locked: the reference's protocol (4.4 a)")
+    for ex, e in wn["exertions"].items():
         if not ex.endswith("_left"):
             top = ", ".join(f"{k} {v['share']:.0%}" for k, v in list(e["by_muscle"].items())[:4])
-            con.print(f"{ex}: {e['moment_Nm']:.1f} N m; largest shares: {top}")
-    con.print("within Vasavada 2001 mean ± 1 SD: " + ", ".join(
-        f"{k} {'yes' if v else 'no'}" for k, v in r["within_vasavada_2001_1sd"].items()))
+            con.print(f"whole neck {ex}: {e['moment_Nm']:.1f} N m; largest shares: {top}")
+    con.print("whole neck within Vasavada 2001 mean ± 1 SD: " + ", ".join(
+        f"{k} {'yes' if v else 'no'} ({wn['vasavada_2001_z'][k]:+.2f} SD)" for k, v in wn["within_vasavada_2001_1sd"].items()))
+    sens = wn["point_sensitivity"]
+    con.print(f"force point ±{sens['shift_m'] * 100:g} cm (flexion / extension / lateral bending N m): " + "; ".join(
+        f"{lab} {sens[f'point_{lab}']['flexion_Nm']:.1f} / {sens[f'point_{lab}']['extension_Nm']:.1f} / "
+        f"{sens[f'point_{lab}']['lateral_bending_Nm']:.1f}" for lab in ("up", "down", "anterior", "posterior")))
     con.print(f"synergy (reconstructed tuning table): a = w(0°) flexion {r['synergy_flexion_Nm']:.1f} N m; "
-              f"a = w(180°) extension {r['synergy_extension_Nm']:.1f} N m")
+              f"a = w(180°) extension {r['synergy_extension_Nm']:.1f} N m "
+              f"(ratio {r['synergy_flexion_Nm'] / r['synergy_extension_Nm']:.2f})")
     if json_out is not None:
         write_json_file(json_out, r, command="strength", force=force)
         con.print(f"wrote {json_out}")

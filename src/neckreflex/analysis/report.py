@@ -154,9 +154,13 @@ def write_report(path: Path, *, summary, peak_rows, strength_rows, upright, upri
         _table(upright_rows, "{:.2f}"),
         "<h2>Isometric strength at C7–T1</h2>",
         _table(strength_rows) if strength_rows else "<p><em>not computed</em></p>",
-        "<p>All agonists at a = 1, F_max = PCSA × 0.5 MPa (not scaled). Each muscle's moment and share per "
-        "exertion, and every part's moment arms at C7–T1 and C0–C1 beside HYOID's (OpenSim), are in "
-        "strength.json; docs/model.md §8 explains the differences from the volunteers muscle by muscle.</p>"
+        "<p>Whole neck (SPEC §4.4 b, compared with the volunteers): the largest head-support force "
+        "(at the head CG; axial rotation: a pure moment) the muscles hold with every joint DOF in static "
+        "equilibrium at neutral, 0 ≤ a ≤ 1, its moment at C7–T1. Spine locked: the reference's protocol, "
+        "all agonists at a = 1 with the cervical spine and skull rigid. F_max: HYOID's forces (SPEC §2.2), "
+        "not scaled. Each muscle's share, the force-point sensitivity (±3 cm) and every part's moment arms "
+        "at C7–T1 and C0–C1 beside HYOID's (OpenSim) are in strength.json; docs/model.md §8 explains the "
+        "numbers muscle by muscle.</p>"
         if strength_rows else "",
         "<h2>Passive joint behaviour</h2>",
         _fig(folder, "passive_joints", "Passive moment–angle curves per level and axis."),

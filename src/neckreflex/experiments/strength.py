@@ -34,22 +34,28 @@ def _arm_mm(s: dict, muscle: str, axis: str) -> tuple[float, float | None]:
 
 
 def strength_table(s: dict, n_top: int = 4) -> list[dict]:
-    """Rows: exertion, model moment, each volunteer study's mean ± SD (N m), and the muscles with
-    the largest shares (with their mean C7–T1 moment arm about the exertion axis, model / HYOID)."""
+    """Rows: exertion, the whole-neck and the spine-locked model moments, each volunteer study's
+    mean ± SD (N m), and the muscles with the largest whole-neck shares (with their mean C7–T1
+    moment arm about the exertion axis, model / HYOID)."""
     rows = []
     vol = s["volunteers_male_Nm_mean_sd"]
+    wn = s.get("whole_neck")
     for label, key, vkey, ex, axis in ROWS:
-        row = {"exertion": label, "model_Nm": float(s[key])}
+        row = {"exertion": label}
+        if wn is not None:
+            row["whole_neck_Nm"] = float(wn[key])
+        row["spine_locked_Nm"] = float(s[key])
         synergy = ex is None  # not a maximal exertion: no volunteer counterpart
         for study, d in vol.items():
             row[study] = f"{d[vkey][0]} ± {d[vkey][1]}" if vkey in d and not synergy else "–"
-        within = s.get("within_vasavada_2001_1sd", {}).get(vkey)
-        row["within Vasavada 2001 ± 1 SD"] = "–" if synergy or within is None else ("yes" if within else "no")
+        within = (wn or s).get("within_vasavada_2001_1sd", {}).get(vkey)
+        row["within Vasavada 2001 ± 1 SD" + (" (whole neck)" if wn else "")] = (
+            "–" if synergy or within is None else ("yes" if within else "no"))
         if synergy:
             row["largest shares (r at C7–T1 model/HYOID mm)"] = "–"
         else:
             cells = []
-            for mus, d in list(s["exertions"][ex]["by_muscle"].items())[:n_top]:
+            for mus, d in list((wn or s)["exertions"][ex]["by_muscle"].items())[:n_top]:
                 m, h = _arm_mm(s, mus, axis)
                 cells.append(f"{mus} {d['share']:.0%} ({m:.0f}/{'–' if h is None else f'{h:.0f}'})")
             row["largest shares (r at C7–T1 model/HYOID mm)"] = "; ".join(cells)

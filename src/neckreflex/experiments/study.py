@@ -527,9 +527,11 @@ def assemble(results, plan, tmp: Path, out_dir: Path, wall0: float, *, with_stre
                                                "stable", "stability", "run_dir")} for p, rb in robustness.items()}
         or {"note": f"not run (needs an upright duration >= {ROBUSTNESS_MIN_S:g} s)"},
         "tuning": tun,
-        "strength": None if strength is None else {k: strength[k] for k in (
+        "strength": None if strength is None else {**{k: strength[k] for k in (
             "flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm", "synergy_flexion_Nm",
-            "synergy_extension_Nm")},
+            "synergy_extension_Nm")}, "whole_neck": {k: strength["whole_neck"][k] for k in (
+                "flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm", "synergy_flexion_Nm",
+                "synergy_extension_Nm", "within_vasavada_2001_1sd", "force_point")}},
         "warnings": [f"{r['scenario'].name}: {w}" for r in results for w in r.get("warnings", [])]
         + ([] if up["stable"] else ["upright_KMLF: the upright run did not settle (see report)"])
         + [f"upright_pulse_KMLF_{p}: the upright run did not settle after the 0.1 g pulse (see report)"

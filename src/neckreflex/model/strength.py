@@ -32,6 +32,29 @@ Method
 * Synergy check: a = w_i(α) (tuning weights of each part's group) with α = 0° (perturbation
   forward, i.e. load φ_load = 180° pulling the head backward: the head must be held by the
   flexors; SCM/sternohyoid patterns peak there) and α = 180° (load 0°, extensors).
+
+Whole-neck strength (SPEC §4.4 b, :func:`whole_neck_strength`; the protocol compared with
+volunteers)
+----------------------------------------------------------------------------------------
+* At neutral, nothing locked: the largest head-support force s (N) along the exertion that the
+  muscles can hold with **every one of the 24 joint DOF in static equilibrium**, 0 ≤ a ≤ 1:
+
+      maximise s  subject to  Σ_j a_j G_j + s·J_Pᵀ d + τ_passive(q0) (+ τ_gravity) = 0,
+
+  with G_j = −F_max,j Σ_{e∈j} (∂L_e/∂q)ᵀ the generalized force of part j at a = 1 (λ = 1,
+  v = 0: F = F_max·a), J_P the translational Jacobian of the force point P on the skull and d
+  the unit direction of the support's force on the head (flexion: posterior, extension:
+  anterior, right lateral bending: to the left). Axial rotation: the largest pure moment
+  about the torso's vertical axis. A linear program (scipy ``linprog``, HiGHS).
+* The strength is the support force's moment at C7–T1 about the same resolution point as the
+  locked protocol, under the exertion's anatomical name. The activations are then made unique by
+  a second linear program: the least total muscle force Σ F_max,j a_j that still holds s*
+  (1 − 1e-9); each muscle's share is its moment at C7–T1 about the resolution point at those
+  activations, over the sum of the muscles' moments.
+* Force point: the head CG (HYOID's skull mass centre), ``force_point_offset_m`` moves it
+  (J211); :func:`whole_neck_strength_sensitivity` reports ±3 cm vertically and
+  anteroposteriorly. Gravity is left out by default (a volunteer's load cell is zeroed with the
+  head at rest, so it reports the exertion only); ``gravity=True`` adds it.
 """
 
 from __future__ import annotations
@@ -120,10 +143,14 @@ def _hyoid_table():
     return out
 
 
-def strength(plant=None, tuning=None) -> dict:
+def strength(plant=None, tuning=None, *, whole_neck: bool = True) -> dict:
     """Isometric strengths, per-muscle shares, moment arms and synergy moments (JSON-able, N m).
 
-    ``tuning``: the TuningTable of the synergy check (default: the shipped reconstructed one)."""
+    The top-level ``flexion_Nm`` … are the reference's locked protocol (SPEC §4.4 a);
+    ``whole_neck`` (unless ``whole_neck=False``) holds the whole-neck protocol (§4.4 b, the one
+    compared with volunteers), its muscle shares, the synergy moments, the force point and the
+    sensitivity to it. ``tuning``: the TuningTable of the synergy check (default: the shipped
+    reconstructed one)."""
     if plant is None:
         from neckreflex.model.plant import Plant
 
@@ -207,9 +234,37 @@ def strength(plant=None, tuning=None) -> dict:
     out["within_vasavada_2001_1sd"] = {
         k: bool(abs(out[f"{k}_Nm"] - vas[k][0]) <= vas[k][1])
         for k in ("flexion", "extension", "lateral_bending", "axial_rotation")}
-    out["note"] = ("cervical spine + skull locked at neutral; F = F_max*a (lambda = 1, v = 0); "
-                   "moment at the midpoint of the C7 spinous tip and the sternal notch; "
-                   "tuning weights are the RECONSTRUCTED default table")
+    out["note"] = ("top-level moments: cervical spine + skull locked at neutral (the reference's protocol); "
+                   "F = F_max*a (lambda = 1, v = 0); moment at the midpoint of the C7 spinous tip and the "
+                   "sternal notch; tuning weights are the RECONSTRUCTED default table; 'whole_neck': every "
+                   "joint DOF in equilibrium (SPEC 4.4 b), the protocol compared with volunteers")
+    out["fmax_source"] = getattr(getattr(plant, "options", None), "fmax_source", "hyoid")
+    if whole_neck:
+        wn = whole_neck_strength(plant)
+        keys = ("flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm")
+        out["whole_neck"] = {
+            **{k: wn[k] for k in keys},
+            "synergy_flexion_Nm": out["synergy_flexion_Nm"],
+            "synergy_extension_Nm": out["synergy_extension_Nm"],
+            "synergy_note": "a = w(alpha) (0 deg: flexors, 180 deg: extensors), the muscles' moment at C7-T1 "
+                            "about the resolution point; the same number in both protocols (no support acts)",
+            "within_vasavada_2001_1sd": {k[:-3]: bool(abs(wn[k] - vas[k[:-3]][0]) <= vas[k[:-3]][1]) for k in keys},
+            "vasavada_2001_z": {k[:-3]: (wn[k] - vas[k[:-3]][0]) / vas[k[:-3]][1] for k in keys},
+            "force_point": wn["force_point"],
+            "force_point_j211_m": wn["force_point_j211_m"],
+            "force_point_source": (
+                "the head CG (HYOID's skull mass centre), as the centre of the head that a head harness "
+                "loads; the volunteer studies report moments at C7-T1 (Vasavada et al. 2001), not the "
+                "force point in a form this model can take over, so 'point_sensitivity' moves the point "
+                "by +-3 cm vertically and anteroposteriorly"),
+            "resolution_point_j211_m": wn["resolution_point_j211_m"],
+            "gravity_included": wn["gravity_included"],
+            "method": "largest head-support force (pure moment for axial rotation) with all 24 joint DOF in static "
+                      "equilibrium at neutral, 0 <= a <= 1, F = F_max*a; scipy linprog (HiGHS); shares from the "
+                      "least-total-force activations that hold it",
+            "exertions": wn["exertions"],
+            "point_sensitivity": whole_neck_strength_sensitivity(plant),
+        }
     return out
 
 
@@ -251,4 +306,154 @@ def part_moment_arms(plant=None, joints=MOMENT_ARM_JOINTS, h=MOMENT_ARM_STEP):
             out[jn] = r
     finally:
         plant.reset()
+    return out
+
+
+#: Whole-neck exertions: (anatomical axis, sign, unit support force on the head in J211, or
+#: None for a pure support moment about -sign * z)
+WHOLE_NECK_EXERTIONS = {
+    "flexion": (0, +1, (-1.0, 0.0, 0.0)),  # the head pushes forward: the support pushes it back
+    "extension": (0, -1, (1.0, 0.0, 0.0)),
+    "lateral_bending_right": (1, +1, (0.0, -1.0, 0.0)),
+    "lateral_bending_left": (1, -1, (0.0, 1.0, 0.0)),
+    "axial_rotation_right": (2, +1, None),
+    "axial_rotation_left": (2, -1, None),
+}
+#: the point where the support force acts, and how far the sensitivity check moves it (m)
+WHOLE_NECK_FORCE_POINT = "head_cg"
+WHOLE_NECK_POINT_SHIFT_M = 0.03
+
+
+def _whole_neck_matrices(plant, offset_j211, gravity: bool):
+    """Part generalized forces at a = 1 (nv, n_parts), the support's generalized force per N (or
+    per N m) for each exertion, the constant generalized forces, the force point (J211)."""
+    import mujoco
+
+    plant.reset()
+    m, d = plant.model, plant.data
+    keep_g = plant._gravity_j211.copy()
+    try:
+        plant.set_gravity([0.0, 0.0, 9.81] if gravity else [0.0, 0.0, 0.0])
+        mujoco.mj_forward(m, d)
+        J = np.zeros((m.ntendon, m.nv))
+        mujoco.mju_sparse2dense(J, d.ten_J, m.ten_J_rownnz, m.ten_J_rowadr, m.ten_J_colind)
+        n = plant.info.n_parts
+        S = np.zeros((n, m.ntendon))
+        S[plant.info.elem_part, np.arange(m.ntendon)] = plant.elem_fmax  # series elements: same tension
+        G = -(S @ J).T  # (nv, n): generalized force of part j at a = 1
+        q0 = plant.joint_coordinates().ravel()
+        mom, _ = plant.passive.elastic(q0)
+        const = np.asarray(mom, float) - d.qfrc_bias  # passive elastic (≈ 0 at neutral) + gravity
+        P = plant.site_position(WHOLE_NECK_FORCE_POINT) + np.asarray(offset_j211, float)
+        p_world = WORLD_TO_J211 @ P + plant.info.t1_world
+        skull = plant.info.body_id["skull"]
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jac(m, d, jacp, jacr, p_world, skull)
+        ext = {}
+        for name, (_, sign, force) in WHOLE_NECK_EXERTIONS.items():
+            if force is None:  # pure moment about -sign * z (J211) on the skull
+                ext[name] = jacr.T @ (WORLD_TO_J211 @ np.array([0.0, 0.0, -float(sign)]))
+            else:
+                ext[name] = jacp.T @ (WORLD_TO_J211 @ np.asarray(force, float))
+    finally:
+        plant.set_gravity(keep_g)
+        plant.reset()
+    return G, ext, const, P
+
+
+def whole_neck_strength(plant=None, *, force_point_offset_m=(0.0, 0.0, 0.0), gravity: bool = False,
+                        with_shares: bool = True) -> dict:
+    """Whole-neck isometric strength at neutral (SPEC §4.4 b; see the module docstring), N m.
+
+    Returns per exertion the support force (N) or moment, its anatomical moment vector at C7–T1
+    about the resolution point, the strength ``moment_Nm`` (the exertion's component, positive),
+    the LP's equilibrium residual, the minimal-total-force activations' muscle shares, plus the
+    top-level ``flexion_Nm``, ``extension_Nm``, ``lateral_bending_Nm``, ``axial_rotation_Nm``."""
+    from scipy.optimize import linprog
+
+    if plant is None:
+        from neckreflex.model.plant import Plant
+
+        plant = Plant()
+    G, ext, const, P = _whole_neck_matrices(plant, force_point_offset_m, gravity)
+    U, O = plant_unit_moments(plant)  # per N of tension, anatomical, about the resolution point
+    n = G.shape[1]
+    fmax = np.zeros(n)
+    fmax[plant.info.elem_part] = plant.elem_fmax
+    names = plant.info.part_names
+    muscle_of = [nm.rsplit("_", 2)[0] for nm in names]
+    out = {"force_point": WHOLE_NECK_FORCE_POINT, "force_point_j211_m": P.tolist(),
+           "force_point_offset_m": list(map(float, force_point_offset_m)),
+           "resolution_point_j211_m": O.tolist(), "gravity_included": bool(gravity), "exertions": {}}
+    bounds = [(0.0, 1.0)] * n + [(0.0, None)]
+    for name, (axis, sign, force) in WHOLE_NECK_EXERTIONS.items():
+        A = np.hstack([G, ext[name][:, None]])
+        b = -const
+        c = np.zeros(n + 1)
+        c[-1] = -1.0
+        r = linprog(c, A_eq=A, b_eq=b, bounds=bounds, method="highs")
+        if r.status != 0:
+            raise RuntimeError(f"whole-neck strength, {name}: linear program failed ({r.message})")
+        s_max = float(r.x[-1])
+        a = r.x[:n]
+        if with_shares:  # unique activations: the least total muscle force holding s_max
+            c2 = np.concatenate([fmax, [0.0]])
+            b2 = list(bounds[:-1]) + [(s_max * (1.0 - 1e-9), None)]
+            r2 = linprog(c2, A_eq=A, b_eq=b, bounds=b2, method="highs")
+            if r2.status == 0:
+                a = r2.x[:n]
+        a = np.clip(a, 0.0, 1.0)
+        resid = float(np.max(np.abs(G @ a + ext[name] * s_max + const)))
+        if force is None:
+            m_j211 = np.array([0.0, 0.0, -float(sign)]) * s_max
+        else:
+            m_j211 = np.cross(P - O, np.asarray(force, float) * s_max)
+        m_ext = J211_TO_ANAT @ m_j211  # the support's moment; the muscles hold minus it
+        mus = U * (fmax * a)[:, None]
+        tot = mus.sum(axis=0)
+        by = {}
+        if with_shares:
+            for j in np.flatnonzero(a > 1e-9):
+                e = by.setdefault(muscle_of[j], {"moment_Nm": 0.0, "n_parts_active": 0, "mean_activation": 0.0})
+                e["moment_Nm"] += float(sign * mus[j, axis])
+                e["n_parts_active"] += 1
+                e["mean_activation"] += float(a[j])
+            for e in by.values():
+                e["share"] = e["moment_Nm"] / float(sign * tot[axis]) if tot[axis] else float("nan")
+                e["mean_activation"] /= e["n_parts_active"]
+        out["exertions"][name] = {
+            "moment_Nm": float(-sign * m_ext[axis]),
+            ("support_force_N" if force is not None else "support_moment_Nm"): s_max,
+            "support_anatomical_moment_Nm": dict(zip(("flexion", "lateral_bending", "axial_rotation"),
+                                                     map(float, m_ext))),
+            "muscles_moment_about_resolution_point_Nm": float(sign * tot[axis]),
+            "equilibrium_residual_Nm": resid,
+            "n_active_parts": int(np.sum(a > 1e-9)),
+            "n_saturated_parts": int(np.sum(a > 1.0 - 1e-9)),
+            "by_muscle": dict(sorted(by.items(), key=lambda kv: -kv[1]["moment_Nm"])),
+        }
+    ex = out["exertions"]
+    out["flexion_Nm"] = ex["flexion"]["moment_Nm"]
+    out["extension_Nm"] = ex["extension"]["moment_Nm"]
+    out["lateral_bending_Nm"] = ex["lateral_bending_right"]["moment_Nm"]
+    out["axial_rotation_Nm"] = ex["axial_rotation_right"]["moment_Nm"]
+    return out
+
+
+def whole_neck_strength_sensitivity(plant=None, shift_m: float = WHOLE_NECK_POINT_SHIFT_M) -> dict:
+    """How the whole-neck strengths move when the force point moves by ±``shift_m`` vertically
+    (J211 z: + down) and anteroposteriorly (x: + anterior), and with gravity included (N m)."""
+    if plant is None:
+        from neckreflex.model.plant import Plant
+
+        plant = Plant()
+    keys = ("flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm")
+    cases = {"up": (0.0, 0.0, -shift_m), "down": (0.0, 0.0, shift_m),
+             "anterior": (shift_m, 0.0, 0.0), "posterior": (-shift_m, 0.0, 0.0)}
+    out = {"shift_m": shift_m}
+    for label, off in cases.items():
+        r = whole_neck_strength(plant, force_point_offset_m=off, with_shares=False)
+        out[f"point_{label}"] = {k: r[k] for k in keys}
+    r = whole_neck_strength(plant, gravity=True, with_shares=False)
+    out["with_gravity"] = {k: r[k] for k in keys}
     return out
