@@ -51,7 +51,9 @@ def synthetic_targets(values, dt_s=0.001):
 
 
 def test_calibration_recovers_known_parameters_from_synthetic_targets(tmp_path):
-    spec = parse_spec(SPEC.format(n=48))
+    # 72 evaluations (12 generations): on the revised plant (HYOID forces and damping) 48 got
+    # within 10 % of both values but stopped at J = 0.82; 72 reach J = 0.05
+    spec = parse_spec(SPEC.format(n=72))
     spec.targets = synthetic_targets(TRUE)
     s = calibrate(spec, tmp_path / "c")
     best = s["best"]["parameters"]
@@ -59,7 +61,7 @@ def test_calibration_recovers_known_parameters_from_synthetic_targets(tmp_path):
         assert best[k] == pytest.approx(v, rel=0.1), (k, best)
     assert s["best"]["objective"] < 0.5
     rows = list(csv.DictReader(open(tmp_path / "c" / "evaluations.csv")))
-    assert len(rows) == s["evaluations"] == 48
+    assert len(rows) == s["evaluations"] == 72
     assert min(float(r["objective"]) for r in rows) == pytest.approx(s["best"]["objective"])
 
 
@@ -177,3 +179,68 @@ def test_calibration_on_dask_workers_equals_the_inline_one(tmp_path):
     b = (tmp_path / "dask" / "evaluations.csv").read_text().splitlines()
     strip = lambda rows: [",".join(r.split(",")[:-1]) for r in rows]  # noqa: E731 - all but wall_s
     assert strip(a) == strip(b)
+
+
+# ---------------------------------------------------------------- calibration v3 constraints
+V3 = SPEC + """
+[constraints]
+upright_pulse = true
+rebound_sd = 1.0
+penalty = 50.0
+"""
+
+
+def test_v3_constraints_parse_and_errors():
+    spec = parse_spec(V3.format(n=4))
+    c = spec.constraints
+    assert c.upright_pulse and c.rebound_sd == 1.0 and c.penalty == 50.0 and c.any
+    assert not parse_spec(SPEC.format(n=4)).constraints.any  # v1/v2 specs: none
+    for bad, msg in (("upright_pulse = 1", "true or false"), ("rebound_sd = -1", "rebound_sd"),
+                     ("penalty = 1e9", "penalty"), ("settle = true", "unknown \\[constraints\\]")):
+        with pytest.raises(ValueError, match=msg):
+            parse_spec(SPEC.format(n=4) + "\n[constraints]\n" + bad + "\n", "c.toml")
+
+
+def test_constraint_record_penalises_each_violation():
+    from neckreflex.studies.calibration import Constraints, constraint_record
+
+    data = volunteers.load()
+    sd = {c: data["conditions"][c]["drop_sd_rms_m"] * 1e3 for c in ("supine", "prone")}
+    ok_up = {"status": "ok", "late_range_mm": 0.5, "final_displacement_mm": 4.0, "final_rotation_deg": 4.0}
+    rows = {"supine": {"status": "ok", "rebound_mm": 0.0}, "prone": {"status": "ok", "rebound_mm": 0.5 * sd["prone"]},
+            "upright_pulse": ok_up}
+    c = Constraints(upright_pulse=True, rebound_sd=1.0, penalty=100.0)
+    rec = constraint_record(rows, data, c)
+    assert rec["penalty"] == 0.0 and rec["upright.settled"] is True
+    assert rec["rebound.prone_sd"] == pytest.approx(0.5)
+    # a rebound of 1.5 SD: excess 0.5 -> 100 * 1.5
+    rows["prone"]["rebound_mm"] = 1.5 * sd["prone"]
+    assert constraint_record(rows, data, c)["penalty"] == pytest.approx(150.0)
+    # and an upright run with a 3 mm late range (excess 0.5) on top: + 100 * 1.5
+    rows["upright_pulse"] = dict(ok_up, late_range_mm=3.0)
+    rec = constraint_record(rows, data, c)
+    assert rec["upright.settled"] is False and rec["penalty"] == pytest.approx(300.0)
+    # 5.5 deg from neutral at the end also violates (SPEC 4.2: within 5 deg)
+    rows["upright_pulse"] = dict(ok_up, final_rotation_deg=5.5)
+    rows["prone"]["rebound_mm"] = 0.0
+    assert constraint_record(rows, data, c)["penalty"] == pytest.approx(110.0)
+    # a failed constraint run is a violation, not a pass
+    rows["upright_pulse"] = {"status": "diverged"}
+    assert constraint_record(rows, data, c)["upright.settled"] is False
+
+
+def test_v3_evaluation_records_the_constraints(tmp_path):
+    """A 2-evaluation v3 fit writes the constraint columns and J = J_fit + penalty."""
+    spec = parse_spec(V3.format(n=2))
+    s = calibrate(spec, tmp_path / "c")
+    rows = list(csv.DictReader(open(tmp_path / "c" / "evaluations.csv")))
+    assert len(rows) == 2
+    for r in rows:
+        assert r["upright.settled"] in ("true", "false")
+        assert float(r["objective"]) == pytest.approx(float(r["fit_objective"]) + float(r["penalty"]))
+        assert float(r["upright.late_range_mm"]) >= 0 and float(r["rebound.supine_mm"]) >= 0
+    assert s["constraints"] == {"upright_pulse": True, "rebound_sd": 1.0, "penalty": 50.0}
+    assert set(s["best"]["constraints"]) >= {"upright.settled", "penalty", "fit_objective"}
+    assert isinstance(s["constraints_met"], bool)
+    text = (tmp_path / "c" / "calibrated.toml").read_text()
+    assert "[provenance.constraints_at_best]" in text and "constraints_met" in text

@@ -2,6 +2,19 @@
 bounds, the training data only, objective Σ((sim − mean)/SD)², CMA-ES (``cma``) with a fixed
 seed, every evaluation recorded in ``evaluations.csv`` (auditable; a rerun into the same folder
 replays the recorded evaluations and continues).
+
+Calibration v3 (SPEC §5 revised) adds declared physiological constraints, not data, as
+penalties on the objective (``[constraints]`` of the spec; each evaluation records them):
+
+* ``upright_pulse``: the set must hold the upright posture and settle after the robustness pulse
+  of SPEC §4.2 (upright from neutral, KMLF, a_min 0.05, 2 s, the 0.1 g half-sine T1 pulse at
+  0.5 s): head CG range < 2 mm over the last 0.5 s, within 15 mm and 5° of neutral at the end;
+* ``rebound_sd``: a head drop whose rebound against the load past its start (``rebound_mm``)
+  exceeds this many SD of the volunteers' drop is not what the volunteers do.
+
+A violated constraint adds ``penalty`` × (1 + v), v = the sum of its relative excesses (e.g. a
+2.5 mm late range counts 2.5/2 − 1 = 0.25), so the optimiser is steered back to the feasible
+region; the recorded objective is J = J_fit + penalties, J_fit = Σ z².
 """
 
 from __future__ import annotations
@@ -25,6 +38,27 @@ MAX_PARAMETERS = 4
 #: objective of an evaluation whose simulation diverged or failed (documented in docs/study.md)
 PENALTY = 1.0e4
 OBJECTIVE = "sum over supine/prone x drop/rotation of ((sim - mean) / SD)^2 (window maxima 20-250 ms)"
+OBJECTIVE_V3 = (OBJECTIVE + " + declared constraint penalties (upright pulse settling, rebound), each "
+                "penalty * (1 + relative excess) when violated")
+#: the upright constraint run's condition name and its SPEC §4.2 limits
+UPRIGHT = "upright_pulse"
+UPRIGHT_LIMITS = {"late_range_mm": 2.0, "final_displacement_mm": 15.0, "final_rotation_deg": 5.0}
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Declared physiological constraints of calibration v3 (SPEC §5), as penalties."""
+
+    upright_pulse: bool = False
+    rebound_sd: float | None = None
+    penalty: float = 100.0
+
+    @property
+    def any(self) -> bool:
+        return self.upright_pulse or self.rebound_sd is not None
+
+    def to_dict(self) -> dict:
+        return {"upright_pulse": self.upright_pulse, "rebound_sd": self.rebound_sd, "penalty": self.penalty}
 
 
 @dataclass(frozen=True)
@@ -62,6 +96,7 @@ class CalibrationSpec:
     source: str = ""
     targets: dict | None = None  # synthetic targets (tests): replaces the data file's values
     extra: dict = field(default_factory=dict)
+    constraints: Constraints = field(default_factory=Constraints)
 
     @property
     def sha256(self) -> str:
@@ -76,8 +111,9 @@ def parse_spec(text: str, source: str = "<spec>") -> CalibrationSpec:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         bad(f"invalid TOML: {exc}")
-    if set(doc) - {"calibration", "parameters"}:
-        bad(f"unknown table(s) {sorted(set(doc) - {'calibration', 'parameters'})}; allowed: calibration, parameters")
+    if set(doc) - {"calibration", "parameters", "constraints"}:
+        bad(f"unknown table(s) {sorted(set(doc) - {'calibration', 'parameters', 'constraints'})}; "
+            "allowed: calibration, parameters, constraints")
     head = doc.get("calibration", {})
     allowed = {"data", "preset", "seed", "max_evaluations", "popsize", "sigma0", "dt_s", "description"}
     if not isinstance(head, dict) or set(head) - allowed:
@@ -112,7 +148,23 @@ def parse_spec(text: str, source: str = "<spec>") -> CalibrationSpec:
         out.append(Parameter(name, float(lo), float(hi), scale, None if start is None else float(start), str(p["source"])))
     if len({p.name for p in out}) != len(out):
         bad("a parameter is declared twice")
+    con = doc.get("constraints", {})
+    allowed_c = {"upright_pulse", "rebound_sd", "penalty"}
+    if not isinstance(con, dict) or set(con) - allowed_c:
+        bad(f"unknown [constraints] key(s) {sorted(set(con) - allowed_c) if isinstance(con, dict) else con!r}; "
+            f"allowed: {sorted(allowed_c)}")
+    up = con.get("upright_pulse", False)
+    if not isinstance(up, bool):
+        bad(f"[constraints] upright_pulse = {up!r}: must be true or false")
+    rb = con.get("rebound_sd")
+    if rb is not None and (isinstance(rb, bool) or not isinstance(rb, (int, float)) or not rb > 0
+                           or not math.isfinite(rb)):
+        bad(f"[constraints] rebound_sd = {rb!r}: must be a number > 0 (SDs of the volunteers' drop)")
+    pen = con.get("penalty", 100.0)
+    if isinstance(pen, bool) or not isinstance(pen, (int, float)) or not (0 < pen < PENALTY):
+        bad(f"[constraints] penalty = {pen!r}: must be a number in (0, {PENALTY:g})")
     spec = CalibrationSpec(parameters=out, text=text, source=source,
+                           constraints=Constraints(up, None if rb is None else float(rb), float(pen)),
                            **{k: head[k] for k in ("data", "preset", "seed", "max_evaluations", "popsize", "sigma0", "dt_s") if k in head})
     if not (isinstance(spec.seed, int) and spec.seed > 0):
         bad(f"seed must be a positive integer (cma treats 0 as 'random'), got {spec.seed!r}")
@@ -152,8 +204,14 @@ def _start_value(p: Parameter, preset: str) -> float:
 
 def _columns(spec: CalibrationSpec) -> list[str]:
     meas = [f"{c}.{m}" for c, m in volunteers.MEASURES]
+    cons = []
+    if spec.constraints.any:  # v3: the constraints beside the fit (always recorded when declared)
+        cons = ["rebound.supine_mm", "rebound.prone_mm", "rebound.supine_sd", "rebound.prone_sd"]
+        if spec.constraints.upright_pulse:
+            cons += [f"upright.{k}" for k in UPRIGHT_LIMITS] + ["upright.settled"]
+        cons += ["fit_objective", "penalty"]
     return ["eval", "generation", "key", *[p.name for p in spec.parameters], "status", "error",
-            *[f"sim.{k}" for k in meas], *[f"z.{k}" for k in meas], "objective", "wall_s"]
+            *[f"sim.{k}" for k in meas], *[f"z.{k}" for k in meas], *cons, "objective", "wall_s"]
 
 
 def _key(values: dict) -> str:
@@ -167,12 +225,54 @@ def objective_of(agree: dict) -> float:
     return float(sum(z * z for z in zs))
 
 
+def upright_settled(row: dict) -> tuple[bool, float]:
+    """(settled by the SPEC §4.2 rule, relative excess v) of the upright constraint run's row."""
+    if row.get("status") != "ok":
+        return False, math.inf
+    v = 0.0
+    for k, lim in UPRIGHT_LIMITS.items():
+        x = float(row[k])
+        if not math.isfinite(x):
+            return False, math.inf
+        v += max(0.0, x / lim - 1.0)
+    return v == 0.0, v
+
+
+def constraint_record(rows: dict, data: dict, c: Constraints) -> dict:
+    """The declared constraints of one evaluation: rebounds (mm and in SD of the drop), the upright
+    settling numbers, and the penalty they add (0 when every constraint holds)."""
+    rec, pen = {}, 0.0
+    v_rb = 0.0
+    for cond in ("supine", "prone"):
+        r = rows.get(cond) or {}
+        rb = float(r["rebound_mm"]) if r.get("status") == "ok" else math.nan
+        sd = float(data["conditions"][cond]["drop_sd_rms_m"]) * 1e3
+        rec[f"rebound.{cond}_mm"] = rb
+        rec[f"rebound.{cond}_sd"] = rb / sd
+        if c.rebound_sd is not None and math.isfinite(rb):
+            v_rb += max(0.0, rb / sd / c.rebound_sd - 1.0)
+    if v_rb > 0:
+        pen += c.penalty * (1.0 + v_rb)
+    if c.upright_pulse:
+        r = rows.get(UPRIGHT) or {}
+        for k in UPRIGHT_LIMITS:
+            rec[f"upright.{k}"] = float(r[k]) if r.get("status") == "ok" else math.nan
+        ok, v = upright_settled(r)
+        rec["upright.settled"] = ok
+        if not ok:
+            pen += c.penalty * (1.0 + min(v, PENALTY))
+    rec["penalty"] = pen
+    return rec
+
+
 class Evaluator:
     """Runs the protocol for a batch of parameter sets (inline, or on a Dask client)."""
 
     def __init__(self, spec: CalibrationSpec, data: dict, client=None):
         self.spec, self.data, self.client = spec, data, client
         self.scenarios = volunteers.protocol_scenarios(data, dt_s=spec.dt_s)
+        if spec.constraints.upright_pulse:
+            self.scenarios[UPRIGHT] = volunteers.upright_constraint_scenario(dt_s=spec.dt_s)
         self.version = code_version()
 
     def tasks(self, values: dict) -> list[dict]:
@@ -282,11 +382,17 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
                     rows = results[k]
                     agree = volunteers.agreement(rows, data)
                     f = objective_of(agree)
+                    cons = {}
+                    if spec.constraints.any:
+                        cons = constraint_record(rows, data, spec.constraints)
+                        cons["fit_objective"] = f
+                        f = min(PENALTY, f + cons["penalty"]) if f < PENALTY else f
                     errs = [f"{c}: {r.get('error', '')}" for c, r in rows.items() if r.get("status") != "ok"]
                     rec = {"eval": n_eval, "generation": gen, "key": k, **{n: repr(v) for n, v in values.items()},
                            "status": "ok" if not errs else "failed", "error": "; ".join(errs),
                            **{f"sim.{m}": repr(a["sim"]) for m, a in agree.items()},
                            **{f"z.{m}": repr(a["z"]) for m, a in agree.items()},
+                           **{n: (str(v).lower() if isinstance(v, bool) else repr(v)) for n, v in cons.items()},
                            "objective": repr(f),
                            "wall_s": repr(sum(float(r.get("wall_s", 0.0)) for r in rows.values()))}
                     w.writerow(rec)
@@ -318,13 +424,17 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
         "start_preset": spec.preset,
         "parameters": [{"name": p.name, "lower": p.lower, "upper": p.upper, "scale": p.scale,
                         "start": _start_value(p, spec.preset), "source": p.source} for p in spec.parameters],
-        "objective": OBJECTIVE, "penalty_if_failed": PENALTY,
+        "objective": OBJECTIVE_V3 if spec.constraints.any else OBJECTIVE, "penalty_if_failed": PENALTY,
+        "constraints": spec.constraints.to_dict() if spec.constraints.any else None,
         "optimiser": {"name": "CMA-ES", "package": f"cma {cma.__version__}", "seed": spec.seed,
                       "popsize": spec.popsize, "sigma0_unit": spec.sigma0, "coordinates": "each parameter mapped to [0, 1] (log or linear)",
                       "max_evaluations": spec.max_evaluations, "stop": {k: str(v) for k, v in es.stop().items()}},
         "evaluations": n_eval, "evaluations_reused_from_file": reused,
-        "best": {"parameters": v_best, "objective": f_best, "agreement": agree_best},
+        "best": {"parameters": v_best, "objective": f_best, "agreement": agree_best,
+                 **({"constraints": _constraints_of(rec_best, spec)} if spec.constraints.any else {})},
         "within_one_sd": bool(all(abs(a["z"]) <= 1.0 for a in agree_best.values())),
+        "constraints_met": (None if not spec.constraints.any
+                            else bool(float(rec_best.get("penalty", "inf")) == 0.0)),
         # a fitted value on (within 1 % of the range of) its bound: the optimum may lie outside
         "at_bounds": [p.name for p in spec.parameters
                       if min(p.to_unit(v_best[p.name]), 1.0 - p.to_unit(v_best[p.name])) < AT_BOUND_UNIT],
@@ -333,6 +443,16 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
     meta_path.write_text(json.dumps(summary, indent=2) + "\n")
     (out_dir / "calibrated.toml").write_text(preset_text(summary))
     return summary
+
+
+def _constraints_of(rec: dict, spec: CalibrationSpec) -> dict:
+    """The constraint columns of an evaluation record as numbers/booleans."""
+    out = {}
+    for k in _columns(spec):
+        if k.startswith(("rebound.", "upright.")) or k in ("fit_objective", "penalty"):
+            v = rec.get(k, "nan")
+            out[k] = (v == "true") if k == "upright.settled" else float(v)
+    return out
 
 
 def _toml_value(v) -> str:
@@ -368,6 +488,9 @@ def preset_text(summary: dict) -> str:
         "start_preset": summary["start_preset"], "spec_sha256": summary["spec_sha256"],
         "within_one_sd": summary["within_one_sd"], "at_bounds": summary["at_bounds"],
     }
+    if summary.get("constraints"):
+        prov["constraints_met"] = summary["constraints_met"]
+        prov["fit_objective"] = summary["best"]["constraints"]["fit_objective"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in prov.items()]
     for p in summary["parameters"]:
         key = p["name"].replace(".", "__")
@@ -379,6 +502,10 @@ def preset_text(summary: dict) -> str:
         key = m.replace(".", "__")
         lines += ["", f"[provenance.agreement.{key}]", f"sim = {a['sim']!r}", f"mean = {a['mean']!r}",
                   f"sd = {a['sd']!r}", f"z = {a['z']!r}"]
+    if summary.get("constraints"):
+        lines += ["", "[provenance.constraints]"] + [f"{k} = {_toml_value(v)}" for k, v in summary["constraints"].items()]
+        lines += ["", "[provenance.constraints_at_best]"] + [
+            f"{k.replace('.', '__')} = {_toml_value(v)}" for k, v in summary["best"]["constraints"].items()]
     lines += ["", "[controller]"] + [f"{k} = {_toml_value(v)}" for k, v in ctl.items()]
     lines += ["", "[plant]"] + [f"{k} = {_toml_value(v)}" for k, v in plant.items()]
     return "\n".join(lines) + "\n"

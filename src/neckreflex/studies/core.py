@@ -26,7 +26,7 @@ METRICS = (
     "peak_head_rotation_deg.x", "peak_head_rotation_deg.y", "peak_head_rotation_deg.z",
     "peak_head_rotation_time_ms.x", "peak_head_rotation_time_ms.y", "peak_head_rotation_time_ms.z",
     "rebound_mm", "drop_window_max_m", "rotation_window_max_rad",
-    "final_displacement_mm", "final_rotation_deg", "late_drift_mm",
+    "final_displacement_mm", "final_rotation_deg", "late_drift_mm", "late_range_mm",
     *(f"act110.{m}" for m in TUNING_LABELS),
 )
 
@@ -146,6 +146,9 @@ def run_metrics(out, parts=None) -> dict:
     m["final_rotation_deg"] = float(kin["head_rotation_deg"][-1])
     late = t >= t[-1] - min(0.5, 0.25 * t[-1])
     m["late_drift_mm"] = float(np.max(np.linalg.norm(disp[late] - disp[-1], axis=1)))
+    from neckreflex.experiments.study import upright_stability  # the SPEC 4.2 settling measure
+
+    m["late_range_mm"] = upright_stability(kin)["late_range_mm"]
     if t[-1] >= TUNING_TIME_S - 1e-9:
         from neckreflex.analysis.metrics import TUNING_MUSCLES, muscle_activation
 

@@ -60,6 +60,15 @@ def protocol_scenarios(data: dict, *, dt_s: float = 5e-4) -> dict[str, dict]:
             for cond, c in data["conditions"].items() if cond in ("supine", "prone")}
 
 
+def upright_constraint_scenario(*, dt_s: float = 5e-4) -> dict:
+    """The upright robustness run of SPEC §4.2 as calibration v3's constraint (not data): upright
+    from neutral, KMLF, a_min 0.05, 2 s, the packaged 0.1 g half-sine T1 pulse at 0.5 s."""
+    from neckreflex.sim.loading import robustness_pulse_path
+
+    return {"name": "constraint_upright_pulse", "mode": "KMLF", "posture": "upright", "duration_s": 2.0,
+            "a_min": 0.05, "dt_s": dt_s, "record_dt_s": max(1e-3, dt_s), "pulse_file": robustness_pulse_path()}
+
+
 def agreement(rows: dict[str, dict], data: dict) -> dict:
     """Per measure: simulated value, volunteer mean and SD, z = (sim − mean)/SD, |z|."""
     out = {}
@@ -71,4 +80,5 @@ def agreement(rows: dict[str, dict], data: dict) -> dict:
     return out
 
 
-__all__ = ["TRAINING", "MEASURES", "load", "data_path", "protocol_scenarios", "agreement"]
+__all__ = ["TRAINING", "MEASURES", "load", "data_path", "protocol_scenarios", "agreement",
+           "upright_constraint_scenario"]
