@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 
 import pytest
 
@@ -213,17 +214,21 @@ def test_constraint_record_penalises_each_violation():
     rec = constraint_record(rows, data, c)
     assert rec["penalty"] == 0.0 and rec["upright.settled"] is True
     assert rec["rebound.prone_sd"] == pytest.approx(0.5)
-    # a rebound of 1.5 SD: excess 0.5 -> 100 * 1.5
+    # a rebound of 1.5 SD: excess 0.5 -> 100 * (1 + ln 1.5)
     rows["prone"]["rebound_mm"] = 1.5 * sd["prone"]
-    assert constraint_record(rows, data, c)["penalty"] == pytest.approx(150.0)
-    # and an upright run with a 3 mm late range (excess 0.5) on top: + 100 * 1.5
+    assert constraint_record(rows, data, c)["penalty"] == pytest.approx(100 * (1 + math.log(1.5)))
+    # and an upright run with a 3 mm late range (excess 0.5) on top: the same again
     rows["upright_pulse"] = dict(ok_up, late_range_mm=3.0)
     rec = constraint_record(rows, data, c)
-    assert rec["upright.settled"] is False and rec["penalty"] == pytest.approx(300.0)
+    assert rec["upright.settled"] is False and rec["penalty"] == pytest.approx(200 * (1 + math.log(1.5)))
     # 5.5 deg from neutral at the end also violates (SPEC 4.2: within 5 deg)
     rows["upright_pulse"] = dict(ok_up, final_rotation_deg=5.5)
     rows["prone"]["rebound_mm"] = 0.0
-    assert constraint_record(rows, data, c)["penalty"] == pytest.approx(110.0)
+    assert constraint_record(rows, data, c)["penalty"] == pytest.approx(100 * (1 + math.log(1.1)))
+    # far off stays graded (no flat cap that would stall the optimiser): 200 mm ranks after 100 mm
+    p100 = constraint_record({**rows, "upright_pulse": dict(ok_up, late_range_mm=100.0)}, data, c)["penalty"]
+    p200 = constraint_record({**rows, "upright_pulse": dict(ok_up, late_range_mm=200.0)}, data, c)["penalty"]
+    assert 100.0 < p100 < p200 < 1000.0
     # a failed constraint run is a violation, not a pass
     rows["upright_pulse"] = {"status": "diverged"}
     assert constraint_record(rows, data, c)["upright.settled"] is False

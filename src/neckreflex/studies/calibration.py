@@ -12,9 +12,11 @@ penalties on the objective (``[constraints]`` of the spec; each evaluation recor
 * ``rebound_sd``: a head drop whose rebound against the load past its start (``rebound_mm``)
   exceeds this many SD of the volunteers' drop is not what the volunteers do.
 
-A violated constraint adds ``penalty`` × (1 + v), v = the sum of its relative excesses (e.g. a
-2.5 mm late range counts 2.5/2 − 1 = 0.25), so the optimiser is steered back to the feasible
-region; the recorded objective is J = J_fit + penalties, J_fit = Σ z².
+A violated constraint adds ``penalty`` × (1 + ln(1 + v)), v = the sum of its relative excesses
+(e.g. a 2.5 mm late range counts 2.5/2 − 1 = 0.25): a step above any fit, and still graded for a
+far-off point (a 200 mm late range adds ≈ 5.6 × penalty, not a flat cap), so the optimiser is
+steered back to the feasible region; the recorded objective is J = J_fit + penalties,
+J_fit = Σ z².
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ MAX_PARAMETERS = 4
 PENALTY = 1.0e4
 OBJECTIVE = "sum over supine/prone x drop/rotation of ((sim - mean) / SD)^2 (window maxima 20-250 ms)"
 OBJECTIVE_V3 = (OBJECTIVE + " + declared constraint penalties (upright pulse settling, rebound), each "
-                "penalty * (1 + relative excess) when violated")
+                "penalty * (1 + ln(1 + relative excess)) when violated")
 #: the upright constraint run's condition name and its SPEC §4.2 limits
 UPRIGHT = "upright_pulse"
 UPRIGHT_LIMITS = {"late_range_mm": 2.0, "final_displacement_mm": 15.0, "final_rotation_deg": 5.0}
@@ -252,7 +254,7 @@ def constraint_record(rows: dict, data: dict, c: Constraints) -> dict:
         if c.rebound_sd is not None and math.isfinite(rb):
             v_rb += max(0.0, rb / sd / c.rebound_sd - 1.0)
     if v_rb > 0:
-        pen += c.penalty * (1.0 + v_rb)
+        pen += c.penalty * (1.0 + math.log1p(v_rb))
     if c.upright_pulse:
         r = rows.get(UPRIGHT) or {}
         for k in UPRIGHT_LIMITS:
@@ -260,7 +262,7 @@ def constraint_record(rows: dict, data: dict, c: Constraints) -> dict:
         ok, v = upright_settled(r)
         rec["upright.settled"] = ok
         if not ok:
-            pen += c.penalty * (1.0 + min(v, PENALTY))
+            pen += c.penalty * (1.0 + math.log1p(min(v, PENALTY)))
     rec["penalty"] = pen
     return rec
 
@@ -386,7 +388,8 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
                     if spec.constraints.any:
                         cons = constraint_record(rows, data, spec.constraints)
                         cons["fit_objective"] = f
-                        f = min(PENALTY, f + cons["penalty"]) if f < PENALTY else f
+                        if f < PENALTY:  # a failed run stays at PENALTY
+                            f += cons["penalty"]
                     errs = [f"{c}: {r.get('error', '')}" for c, r in rows.items() if r.get("status") != "ok"]
                     rec = {"eval": n_eval, "generation": gen, "key": k, **{n: repr(v) for n, v in values.items()},
                            "status": "ok" if not errs else "failed", "error": "; ".join(errs),
