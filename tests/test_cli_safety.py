@@ -215,7 +215,7 @@ def test_bom_pulse_accepted_and_strong_pulse_warned(tmp_path):
 def test_upright_simulate_gives_the_study_verdict(tmp_path):
     """simulate of an upright run carries the reproduce study's SPEC 4.2 verdict, recomputed
     here from kinematics.csv by the rule's definition (range over the last 0.5 s < 2 mm,
-    within 15 mm and 3 deg of the start)."""
+    within 15 mm and 5 deg of neutral, where every upright run starts)."""
     r = run_cli(["simulate", "--posture", "upright", "--duration", "0.6", "--no-plots", "--out", "up"], tmp_path)
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "up" / "summary.json").read_text())
@@ -225,7 +225,7 @@ def test_upright_simulate_gives_the_study_verdict(tmp_path):
     d = np.stack([kin["head_dx_mm"], kin["head_dy_mm"], kin["head_dz_mm"]], axis=1)
     late = d[kin["time_s"] >= kin["time_s"][-1] - 0.5]
     rng = max(np.linalg.norm(p - q) for p in late for q in late[::10])
-    expected = bool(rng < 2.0 and np.linalg.norm(d[-1]) < 15.0 and kin["head_rotation_deg"][-1] < 3.0)
+    expected = bool(rng < 2.0 and np.linalg.norm(d[-1]) < 15.0 and kin["head_rotation_deg"][-1] < 5.0)
     assert s["upright"]["stable"] is expected
     warned = any(ln.startswith("warning:") and "did not settle" in ln for ln in r.stderr.splitlines())
     assert warned is (not expected)

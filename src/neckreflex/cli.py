@@ -88,7 +88,7 @@ def simulate(
     route_mujoco_warnings()
     res = run_scenario(scn)
     extra = {}
-    if scn.posture == "upright" and scn.pulse_file is None:
+    if scn.posture == "upright":  # with or without a pulse: settled by the end? (SPEC 4.2)
         extra["upright"] = _upright_verdict(res, out_dir)
     write_run(res, out_dir, plots=plots, animate=animate, force=force, extra=extra)
     for w in res.warnings:
@@ -99,11 +99,16 @@ def simulate(
         f"{m['peak_resultant_displacement_mm']:.1f} mm at {m['peak_time_ms']:.0f} ms; "
         f"real-time factor {res.result.real_time_factor:.1f}; wrote {out}"
     )
+    if "upright" in extra:
+        st = extra["upright"]["stability"]
+        typer.echo(f"upright: {'settled' if st['stable'] else 'did not settle'} (head CG range "
+                   f"{st['late_range_mm']:.2f} mm over the last 0.5 s; at the end {st['end_displacement_mm']:.1f} mm "
+                   f"and {st['end_rotation_deg']:.1f}° from neutral; SPEC 4.2: < 2 mm, 15 mm, 5°)")
 
 
 def _upright_verdict(res, out_dir: Path) -> dict:
-    """The reproduce study's settling verdict (SPEC §4.2 rule) for an unperturbed upright run;
-    adds the same warning as ``reproduce`` when the run does not satisfy it."""
+    """The reproduce study's settling verdict (SPEC §4.2 rule: from neutral, with or without a
+    pulse) for an upright run; adds the same warning as ``reproduce`` when it is not met."""
     from neckreflex.experiments.study import upright_summary
 
     up = upright_summary({"kin": res.kinematics, "run_dir": str(out_dir)})
@@ -111,7 +116,7 @@ def _upright_verdict(res, out_dir: Path) -> dict:
         st = up["stability"]
         res.warnings.append(
             f"the upright run did not settle (SPEC 4.2 rule: head CG range {st['late_range_mm']:.1f} mm over the "
-            f"last 0.5 s, {st['end_displacement_mm']:.1f} mm and {st['end_rotation_deg']:.1f} deg from the start; "
+            f"last 0.5 s, {st['end_displacement_mm']:.1f} mm and {st['end_rotation_deg']:.1f} deg from neutral; "
             "see docs/study.md)")
     return {k: up[k] for k in ("stable", "stability", "late_drift_mm", "head_cg_displacement_mm")}
 
