@@ -94,3 +94,36 @@ def test_calibrated_preset_file_carries_its_provenance():
 def test_bad_preset_on_the_cli_is_exit_2(tmp_path):
     r = runner.invoke(app, ["simulate", "--preset", "best", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "preset" in r.output
+
+
+def test_installed_calibrated_preset_reproduces_its_record_and_meets_the_protocol():
+    """The installed `calibrated` preset (calibration v3): a fresh simulation of the training
+    protocol gives the agreement its provenance records (the record is not stale), every measure
+    is within 1 SD of the training cohort, no drop rebounds against the load by more than 1 SD of
+    the volunteers' drop, and the upright constraint run settles by the SPEC 4.2 rule."""
+    import math
+
+    import pytest
+
+    from neckreflex.studies import volunteers
+    from neckreflex.studies.calibration import constraint_record, Constraints
+    from neckreflex.studies.core import evaluate, resolve
+
+    if not presets.preset_path("calibrated").is_file():
+        pytest.skip("no calibrated preset installed")
+    prov = presets.load("calibrated")["provenance"]
+    data = volunteers.load()
+    assert prov["data_sha256"] == data["sha256"]
+    scns = volunteers.protocol_scenarios(data)
+    scns["upright_pulse"] = volunteers.upright_constraint_scenario()
+    rows = {c: evaluate({"run_id": c, "base": c, "params": {}, "scenario": resolve(s, {}, "calibrated")})
+            for c, s in scns.items()}
+    assert all(r["status"] == "ok" for r in rows.values()), rows
+    agree = volunteers.agreement(rows, data)
+    for m, a in agree.items():
+        rec = prov["agreement"][m.replace(".", "__")]
+        assert a["sim"] == pytest.approx(rec["sim"], rel=1e-6), m
+        assert abs(a["z"]) <= 1.0, (m, a["z"])
+    cons = constraint_record(rows, data, Constraints(upright_pulse=True, rebound_sd=1.0))
+    assert cons["penalty"] == 0.0 and cons["upright.settled"] is True, cons
+    assert math.isclose(cons["upright.late_range_mm"], prov["constraints_at_best"]["upright__late_range_mm"], rel_tol=1e-6)
