@@ -147,18 +147,22 @@ def test_controller_excitation_output_drives_the_export(xml):
 
 
 def test_strength_matches_package_plant(xml, plant):
+    """Issue 9's equality: the export's native muscles at act = 1 give the package's strength
+    (same geometry and F_max; the XML's 6 digits)."""
     from neckreflex.model.strength import strength
 
     m = mujoco.MjModel.from_xml_path(str(xml))
     s = isometric_strength(m)
     ref = strength(plant)["exertions"]
     for ex in ("flexion", "extension", "lateral_bending_right", "lateral_bending_left"):
-        assert s[ex] == pytest.approx(ref[ex]["moment_Nm"], rel=0.05), ex
+        assert s[ex] == pytest.approx(ref[ex]["moment_Nm"], rel=1e-5), ex
     assert s["lateral_bending_right"] == pytest.approx(s["lateral_bending_left"], rel=1e-6)
 
 
-def test_passive_head_drop_vs_package(xml):
-    """Reported in docs/model.md (+15 % at 0 deg, +18 % at 90 deg: no joint stiffening in the export)."""
+def test_passive_head_drop_within_5_percent_of_the_package(xml):
+    """Issue 16: with the ROM as native joint limits the export's passive head drop (peak x')
+    is within 5 % of the package plant's at 0 and 90 deg (docs/model.md §11; before the limits:
+    +15 % / +20 %)."""
     from neckreflex.experiments.runner import run_scenario
     from neckreflex.experiments.scenario import Scenario
 
@@ -167,7 +171,7 @@ def test_passive_head_drop_vs_package(xml):
         e = passive_head_drop(m, phi)["peak_xprime_mm"]
         p = run_scenario(Scenario(mode="passive", direction_deg=phi)).metrics["peak_xprime_displacement_mm"]
         print(f"phi {phi}: export {e:.1f} mm, package {p:.1f} mm ({(e - p) / p:+.1%})")
-        assert e > 0.9 * p  # never stiffer than the package (the export lacks the stiffening only)
+        assert abs(e - p) <= 0.05 * p, (phi, e, p)
 
 
 def test_native_curves_match_the_stated_choices(xml):

@@ -18,9 +18,10 @@ def export(
     out: Path = typer.Argument(..., help="Output file, e.g. neck.xml."),
     format: str = typer.Option("mjcf", "--format", help="Output format: mjcf (MuJoCo XML)."),
     dt: float = typer.Option(5e-4, "--dt", help="Time step written into the model, s, in (0, 0.01] (the package plant uses 0.0005)."),
-    preset: str = typer.Option("reference", "--preset", help="Parameter set whose [plant] options (damping, F_max scale) the model carries: reference or calibrated."),
+    preset: str = typer.Option("reference", "--preset", help="Parameter set whose [plant] options (damping, F_max scale) and upright tone (keyframe 'upright') the model carries: reference or calibrated."),
 ) -> None:
-    """Write the neck as a standalone MuJoCo MJCF (native muscles, linear joint springs).
+    """Write the neck as a standalone MuJoCo MJCF (native muscles, linear joint springs, the
+    range of motion as soft joint limits, an 'upright' start keyframe).
 
     An existing file is replaced only if neckreflex export wrote it. Differences from the
     package plant: docs/model.md, "Standalone MJCF export"."""
@@ -34,7 +35,7 @@ def export(
 
     try:
         options = PlantOptions.from_dict(load_preset(preset).get("plant", {}))
-        p = write_mjcf(out, dt=dt, options=options)
+        p = write_mjcf(out, dt=dt, options=options, preset=preset)
     except ValueError as exc:
         _fail(str(exc))
     typer.echo(f"wrote {p} (MJCF: load with mujoco.MjModel.from_xml_path; ctrl = excitation "

@@ -6,10 +6,12 @@ later change to geometry or damping flows into the export. What the package does
 step (Hill muscles, nonlinear passive joints) is replaced by MuJoCo-native elements:
 
 * **Joints**: linear spring ``stiffness`` = HYOID bushing k and ``damping`` = the plant's joint
-  damping c (N m/rad, N m s/rad; ``PlantOptions.joint_damping``: the intervertebral damping of
-  docs/model.md §5a, or HYOID's 0.1·k when that is switched off), rest angle 0. The package's stiffening toward the range of
-  motion (``model/passive.py``) is **not** exported: beyond ≈ half the ROM the exported neck is
-  softer.
+  damping c (N m/rad, N m s/rad; ``PlantOptions.joint_damping``), rest angle 0. The package's
+  stiffening toward the range of motion (``model/passive.py``) becomes a native soft **joint
+  limit**: ``range`` = the ROM [−R₋, R₊], ``margin`` = (1 − f)·R (the limit acts from the
+  stiffening onset f·R), ``solreflimit`` in the direct format (−S, 0) and ``solimplimit`` =
+  (d_0, d_w, ω·R, 0.9999, p): a power-law spring fitted to the package's moment–angle curve
+  (:func:`rom_stop_fit`; docs/model.md §11 gives the derivation and the error).
 * **Muscles**: one MuJoCo ``muscle`` actuator per element (200: the hyoid parts are chains of
   series elements, named ``<part>#e1``, ``#e2``, …; the others are named ``<part>``) on its spatial
   tendon, ``force`` = the part's F_max, explicit ``lengthrange`` = [0.75, 1.05]·L_ref with L_ref
@@ -28,12 +30,21 @@ step (Hill muscles, nonlinear passive joints) is replaced by MuJoCo-native eleme
   (τ_act·(0.5 + 1.5a), τ_deact/(0.5 + 1.5a)); the controller does not.
 * **World**: gravity (0, 0, −9.81) (z up, upright), torso fixed, contacts off, ``implicitfast``
   at the plant's dt. The head-support weld ``head_support`` is kept, inactive.
+* **Upright start**: keyframe ``upright``: qpos = the neutral posture, qvel = 0, act = ctrl = the
+  upright tone floor a_min·w(α_onset) (a_min = 0.05, α_onset opposing gravity's moment at
+  neutral, SPEC §3.3) of the preset exported. Custom fields: text ``neckreflex_preset`` (the
+  preset whose plant options and tone the file carries) and numeric ``neckreflex_invweight0``
+  (the joints' ``dof_invweight0`` the limits were scaled with; :mod:`neckreflex.model.adapter`
+  rescales them in a host whose inertia differs).
 
 Differences are measured in docs/model.md ("Standalone MJCF export").
 """
 
 from __future__ import annotations
 
+import functools
+import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -41,6 +52,7 @@ import numpy as np
 
 from neckreflex.model.builder import build_model
 from neckreflex.model.hill import FV_ECC, PE_SHAPE, PE_STRAIN, HillParams
+from neckreflex.model.passive import PassiveParams
 
 #: First line of every file this module writes (used to refuse overwriting foreign files).
 MARKER = "written by neckreflex export"
@@ -49,6 +61,110 @@ RANGE = (0.75, 1.05)
 LMIN, LMAX = 0.5, 1.5
 #: Stage-2 time constants of the controller (ControllerConfig defaults T_na_act/T_na_deact).
 TIMECONST = (0.010, 0.040)
+#: Name of the upright start keyframe (after ``attach``: prefix + KEY_UPRIGHT).
+KEY_UPRIGHT = "upright"
+#: a_min of the upright posture (SPEC §3.3: sitting/upright 0.05), the keyframe's tone.
+UPRIGHT_A_MIN = 0.05
+#: Custom text naming the preset exported, and custom numeric with the limits' dof_invweight0.
+TEXT_PRESET = "neckreflex_preset"
+NUMERIC_INVWEIGHT = "neckreflex_invweight0"
+#: Impedance of the ROM limit at full width (solimp d_width). MuJoCo's soft constraint adds a
+#: virtual inertia d/(1 − d) × the joint's end-effector inertia 1/Â: ≤ 1 % here.
+ROM_IMPEDANCE = 0.01
+#: Impedance at the limit's onset (solimp d0): MuJoCo's smallest, mjMINIMP (it clamps to it).
+ROM_IMPEDANCE_0 = 1e-4
+#: solimp midpoint: MuJoCo's largest (mjMAXIMP, it clamps to it), i.e. a pure power law to the width.
+ROM_MIDPOINT = 0.9999
+#: The ROM stop is fitted from its onset f·R to ROM_FIT_SPAN·R (docs/model.md §11).
+ROM_FIT_SPAN = 1.3
+#: Options the export was validated with (copied onto a host by :func:`copy_options`).
+VALIDATED_INTEGRATOR = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+
+
+@dataclass(frozen=True)
+class RomStopFit:
+    """The native joint-limit law fitted to the package's passive stiffening (dimensionless).
+
+    For a joint of linear stiffness k and one-sided ROM R, beyond the onset x = |q| − f·R > 0,
+    the limit's static moment (MuJoCo soft constraint, direct solref (−S, 0), solimp
+    (d_0, d_w, ω·R, 0.9999, p), regulariser from the joint's ``dof_invweight0`` Â) is
+
+        M(x) = S·x·d(x)² / (d_w²·(1 − d(x))·Â),   d = d_0 + (d_w − d_0)·y(x/(ω R)),
+
+    (d_0 = ROM_IMPEDANCE_0, MuJoCo's smallest impedance; y(x) = x^p/m^(p−1) up to the
+    midpoint m = 0.9999, MuJoCo's largest: practically x^p to the width, 1 beyond), so with
+    S = σ·k·Â, M/(k R) = σ·ξ·(d/d_w)²/(1 − d), ξ = x/R, the same for every joint (beyond the
+    width: linear, tangent σ·k/(1 − d_w)). σ, ω, p minimise the relative error of the *total* elastic moment (linear core
+    + stiffening) against the package's law over |q| ∈ [f R, ROM_FIT_SPAN·R].
+    """
+
+    sigma: float
+    width: float  # ω, in units of R
+    power: float
+    onset: float  # f
+    impedance: float  # d_w
+    rms_rel_error: float
+    max_rel_error: float
+
+    def moment(self, xi):
+        """Limit moment / (k R) at ξ = (|q| − f R)/R (array), 0 before the onset."""
+        xi = np.maximum(np.asarray(xi, dtype=float), 0.0)
+        x, p, mid = np.minimum(1.0, xi / self.width), self.power, ROM_MIDPOINT
+        y = np.where(x <= mid, x ** p / mid ** (p - 1),  # MuJoCo's solimp spline
+                     1.0 - (1.0 - x) ** p / (1.0 - mid) ** (p - 1))
+        d = ROM_IMPEDANCE_0 + (self.impedance - ROM_IMPEDANCE_0) * y
+        return np.where(xi > 0, self.sigma * xi * (d / self.impedance) ** 2 / (1.0 - d), 0.0)
+
+
+def _package_stiffening(xi, params: PassiveParams):
+    """The package's stiffening moment E/(k R) at ξ = (|q| − f R)/R (passive.py)."""
+    f, w, e = params.onset, params.width, params.edge_extra
+    u_edge = (1.0 - f) / w
+    u = np.maximum(np.asarray(xi, dtype=float), 0.0) / w
+    return e * (np.expm1(u) - u) / (np.expm1(u_edge) - u_edge)
+
+
+@functools.lru_cache(maxsize=8)
+def rom_stop_fit(params: PassiveParams = PassiveParams(), impedance: float = ROM_IMPEDANCE,
+                 span: float = ROM_FIT_SPAN) -> RomStopFit:
+    """Fit the native limit law (σ, ω, p) to the package's stiffening (see :class:`RomStopFit`)."""
+    from scipy.optimize import least_squares
+
+    f = params.onset
+    xi = np.linspace(0.0, span - f, 801)
+    q = f + xi
+    target = q + _package_stiffening(xi, params)
+
+    def law(x):
+        return RomStopFit(x[0], x[1], x[2], f, impedance, 0.0, 0.0).moment(xi)
+
+    # the width is kept inside the fitted span: beyond it the limit is linear (a stop whose
+    # stiffness stays bounded; MuJoCo integrates it explicitly)
+    sol = least_squares(lambda x: (q + law(x)) / target - 1.0, [20.0, span - f, 2.5],
+                        bounds=([1e-3, 0.05, 1.0], [1e5, span - f, 20.0]), xtol=1e-12, ftol=1e-12)
+    r = (q + law(sol.x)) / target - 1.0
+    return RomStopFit(float(sol.x[0]), float(sol.x[1]), float(sol.x[2]), f, impedance,
+                      float(np.sqrt(np.mean(r ** 2))), float(np.max(np.abs(r))))
+
+
+def upright_tone(model_info, controller=None, gravity=(0.0, 0.0, -9.81)):
+    """(188,) the upright tone floor a_min·w(α_onset) per part for ``controller`` (a
+    ``ControllerConfig``; default: the reference gains with a_min = UPRIGHT_A_MIN), α_onset the
+    gravity-opposing alpha at the neutral posture (``gravity`` in the export's world frame)."""
+    from neckreflex.control import ControllerConfig, ReflexController, gravity_opposing_alpha_deg
+    from neckreflex.model.builder import WORLD_TO_J211
+
+    model, info = model_info
+    cfg = ControllerConfig(a_min=UPRIGHT_A_MIN) if controller is None else controller
+    data = mujoco.MjData(model)
+    data.qpos[:] = info.q0
+    mujoco.mj_forward(model, data)
+    h = WORLD_TO_J211 @ (data.site("head_cg").xpos - data.site("T1_centre").xpos)
+    alpha = gravity_opposing_alpha_deg(h, WORLD_TO_J211 @ np.asarray(gravity, dtype=float))
+    L = np.bincount(info.elem_part, weights=data.ten_length, minlength=info.n_parts)
+    ctl = ReflexController(cfg, dt=1e-3, output="excitation")  # the floor does not depend on dt
+    kw = {} if alpha is None else {"alpha_onset_deg": alpha}
+    return ctl.reset(0.0, h, L, mlf_armed=False, **kw)
 
 
 def _fpmax(lmax: float = LMAX) -> float:
@@ -58,16 +174,27 @@ def _fpmax(lmax: float = LMAX) -> float:
 
 
 def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 0.0, -9.81),
-                options=None):
+                options=None, *, preset: str | None = None, passive: PassiveParams = PassiveParams(),
+                rom_limits: bool = True):
     """(MjSpec, info) of the standalone neck: the builder's spec with native elements.
 
-    ``options`` (``PlantOptions``, default the package plant's) gives the joint and muscle
-    damping and the F_max scale, exactly as the package plant uses them; an explicit ``hill``
-    overrides the muscle damping.
+    ``options`` (``PlantOptions``, default the package plant's, or ``preset``'s ``[plant]``
+    table when a preset is named) gives the joint and muscle damping and the F_max scale,
+    exactly as the package plant uses them; an explicit ``hill`` overrides the muscle damping.
+    ``preset`` (default ``"reference"``) also gives the controller values of the keyframe's
+    upright tone. ``passive``: the package's passive law the joint limits approximate;
+    ``rom_limits=False`` leaves them out (the earlier export, for comparisons).
     """
+    from neckreflex.control import ControllerConfig
     from neckreflex.model.plant import PlantOptions
+    from neckreflex.presets import load as load_preset
 
-    options = PlantOptions() if options is None else options
+    preset_name = "reference" if preset is None else preset
+    pre = load_preset(preset_name)
+    preset_options = PlantOptions.from_dict(pre.get("plant", {}))
+    if options is None:
+        options = preset_options if preset is not None else PlantOptions()
+    tag = preset_name if options == preset_options else "custom"
     hill = HillParams(damping=options.muscle_damping_effective) if hill is None else hill
     model, info = build_model(dt=dt)
     data = mujoco.MjData(model)
@@ -82,12 +209,30 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
     elem_fmax = info.elem_fmax_for(options.fmax_source) * options.fmax_scale
     jid = {n: i for i, n in enumerate(info.joint_names)}
     joint_damping = options.joint_damping(info.damping)
+    spec.compiler.degree = False  # ranges in radians (the margin is never converted)
+    fit = rom_stop_fit(passive)
+    invweight = {n: float(model.dof_invweight0[model.joint(n).dofadr[0]]) for n in info.joint_names}
     for j in spec.joints:
         if j.name in jid:
             i = jid[j.name]
-            j.stiffness = [float(info.k_lin[i]), 0.0, 0.0]
+            k = float(info.k_lin[i])
+            j.stiffness = [k, 0.0, 0.0]
             j.damping = [float(joint_damping[i]), 0.0, 0.0]
             j.springref = 0.0
+            rn, rp = float(info.rom_neg[i]), float(info.rom_pos[i])
+            j.range = [-rn, rp]  # the ROM: also what the adapter's range-of-motion check reads
+            if rom_limits:
+                # one limit per joint: onset and width from the smaller side (C1-C2 and C0-C1
+                # flexion-extension are asymmetric: their larger side starts later, see docs)
+                rs = min(rn, rp)
+                j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+                j.margin = (1.0 - fit.onset) * rs
+                j.solref_limit = [-fit.sigma * k * invweight[j.name], 0.0]
+                j.solimp_limit = [ROM_IMPEDANCE_0, fit.impedance, fit.width * rs, ROM_MIDPOINT, fit.power]
+            else:
+                j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    spec.add_numeric(name=NUMERIC_INVWEIGHT, data=[invweight[n] for n in info.joint_names])
+    spec.add_text(name=TEXT_PRESET, data=tag)
     fpmax = _fpmax()
     tendons = {t.name: t for t in spec.tendons}
     for e, act in enumerate(spec.actuators):
@@ -102,13 +247,37 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.ctrlrange = [0.0, 1.0]
         tendons[name].damping = [fmax * hill.damping / (hill.v_max * l_ref[e]), 0.0, 0.0]
+    # upright start: neutral posture, tone floor of the preset (its controller values, a_min 0.05)
+    cfg = ControllerConfig.from_dict({**pre.get("controller", {}), "a_min": UPRIGHT_A_MIN})
+    tone = upright_tone((model, info), controller=cfg, gravity=gravity)[info.elem_part]
+    spec.add_key(name=KEY_UPRIGHT, time=0.0, qpos=[float(x) for x in info.q0],
+                 qvel=[0.0] * model.nv, act=[float(x) for x in tone], ctrl=[float(x) for x in tone])
+    spec.compile()  # validates, and updates the sizes attach checks the keyframe against
     return spec, info
 
 
-def mjcf_text(dt: float = 5e-4, hill: HillParams | None = None, options=None) -> str:
-    spec, _ = export_spec(dt, hill, options=options)
-    spec.compile()  # validates; explicit length ranges: milliseconds
-    xml = spec.to_xml()
+def copy_options(host_spec, neck_spec=None, *, dt: float | None = None) -> dict:
+    """Copy the options the export was validated with onto ``host_spec`` (an ``MjSpec``) —
+    ``attach`` keeps the host's: the time step (``neck_spec``'s, or ``dt``, default 0.5 ms) and
+    the ``implicitfast`` integrator. Contacts, gravity and the host's other options are left
+    alone (the neck's geoms never collide). Returns {option: (old, new)} of what changed."""
+    step = float(neck_spec.option.timestep) if neck_spec is not None else (5e-4 if dt is None else float(dt))
+    changed = {}
+    if host_spec.option.timestep != step:
+        changed["timestep"] = (host_spec.option.timestep, step)
+        host_spec.option.timestep = step
+    if host_spec.option.integrator != VALIDATED_INTEGRATOR:
+        changed["integrator"] = (mujoco.mjtIntegrator(host_spec.option.integrator).name, VALIDATED_INTEGRATOR.name)
+        host_spec.option.integrator = VALIDATED_INTEGRATOR
+    return changed
+
+
+def mjcf_text(dt: float = 5e-4, hill: HillParams | None = None, options=None,
+              preset: str | None = None) -> str:
+    spec, _ = export_spec(dt, hill, options=options, preset=preset)  # compiled: validated
+    # MuJoCo writes <size nkey="1"/> for the keyframe; a host that attaches the file would then
+    # report an "Attach conflict" on nkey (the keyframe is merged either way): leave it out
+    xml = re.sub(r'\n[ \t]*<size nkey="\d+"/>', "", spec.to_xml())
     import neckreflex
 
     head = (f"<!-- {MARKER} {neckreflex.__version__} (MuJoCo {mujoco.__version__}); "
@@ -125,9 +294,12 @@ def written_by_us(path: Path) -> bool:
         return False
 
 
-def write_mjcf(path, *, dt: float = 5e-4, overwrite: bool = True, options=None) -> Path:
+def write_mjcf(path, *, dt: float = 5e-4, overwrite: bool = True, options=None,
+               preset: str | None = None) -> Path:
     """Write the standalone MJCF to ``path``. An existing file is replaced only when this tool
-    wrote it (its first line carries ``MARKER``); anything else raises ``ValueError``."""
+    wrote it (its first line carries ``MARKER``); anything else raises ``ValueError``.
+    ``preset``: the parameter set whose plant options (unless ``options`` is given) and upright
+    tone (keyframe ``upright``) the file carries."""
     path = Path(path)
     if path.suffix.lower() != ".xml":
         raise ValueError(f"{path}: the MJCF file name must end in .xml")
@@ -139,7 +311,7 @@ def write_mjcf(path, *, dt: float = 5e-4, overwrite: bool = True, options=None) 
                              f"refusing to overwrite it (choose another name or remove it)")
         if not overwrite:
             raise ValueError(f"{path} exists")
-    text = mjcf_text(dt, options=options)  # options: PlantOptions (default: the package plant's)
+    text = mjcf_text(dt, options=options, preset=preset)  # options: PlantOptions (default: the preset's)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)
