@@ -24,7 +24,7 @@ def export(
     range of motion as soft joint limits, an 'upright' start keyframe).
 
     An existing file is replaced only if neckreflex export wrote it. Differences from the
-    package plant: docs/model.md, "Standalone MJCF export"."""
+    package plant: docs/model.md §11."""
     if format not in FORMATS:
         _fail(f"--format {format!r}: must be one of {', '.join(FORMATS)}")
     if not (dt > 0 and dt <= 0.01):

@@ -37,7 +37,7 @@ step (Hill muscles, nonlinear passive joints) is replaced by MuJoCo-native eleme
   (the joints' ``dof_invweight0`` the limits were scaled with; :mod:`neckreflex.model.adapter`
   rescales them in a host whose inertia differs).
 
-Differences are measured in docs/model.md ("Standalone MJCF export").
+Differences are measured in docs/model.md §11 ("The neck in your own MuJoCo model").
 """
 
 from __future__ import annotations
