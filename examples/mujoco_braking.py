@@ -57,11 +57,11 @@ def run(neck_xml: Path, mode: str, preset: str, duration_s: float) -> dict:
     m = host.compile()
     # --- model compiled: the closed loop -------------------------------------------------
     d = mujoco.MjData(m)
+    car = m.joint("car_x").dofadr[0]
+    d.qvel[car] = CAR_SPEED_M_S  # driving forward
+    brake = BRAKE_G * 9.81 * m.body_subtreemass[m.body("car").id]  # 1 g for car + occupant's neck
     neck = NeckAdapter(m, d, prefix="neck_", mount="neck_mount")
     ctl = neck.start(preset, mode=mode, mlf_armed=True)  # upright start; braking (dynamic) from t = 0
-    car = m.joint("car_x").dofadr[0]
-    brake = BRAKE_G * 9.81 * m.body_subtreemass[m.body("car").id]
-    d.qvel[car] = CAR_SPEED_M_S
     rec = [(d.time, *neck.head_cg(), *neck.head_angles_deg())]
     for _ in range(int(round(duration_s / m.opt.timestep))):
         d.qfrc_applied[car] = -brake if d.time < BRAKE_S - 1e-9 else 0.0
