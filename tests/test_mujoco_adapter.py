@@ -193,6 +193,12 @@ def test_start_sets_posture_tone_and_an_upright_controller(attached):
     assert np.all(d.act[neck.act_adr] == 0) and np.all(d.ctrl[neck.actuator_ids] == 0)
     with pytest.warns(UserWarning, match="exported with the plant options of 'reference'"):
         neck.start("calibrated")
+    from neckreflex.control import ControllerConfig, ReflexController
+
+    with pytest.raises(ValueError, match="output='excitation'"):
+        neck.start(ReflexController(ControllerConfig(), dt=m.opt.timestep))
+    with pytest.raises(ValueError, match="timestep"):
+        neck.start(ReflexController(ControllerConfig(), dt=1e-3, output="excitation"))
 
 
 def test_joint_limits_are_the_rom_with_the_fitted_stop():

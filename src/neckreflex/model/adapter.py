@@ -345,6 +345,11 @@ class NeckAdapter:
 
         m, d = self.model, self.data
         ctl = self.controller(preset, mode=mode, a_min=a_min) if isinstance(preset, str) else preset
+        if getattr(ctl, "output", "excitation") != "excitation":
+            raise ValueError(f"the controller's output is {ctl.output!r}: the export's muscles have their own "
+                             "activation dynamics (stage 2), drive them with output='excitation'")
+        if abs(float(ctl.dt) - float(m.opt.timestep)) > 1e-12 * float(m.opt.timestep):
+            raise ValueError(f"the controller's dt {ctl.dt} s differs from the model's timestep {m.opt.timestep} s")
         if posture:
             d.qpos[self.qpos_adr] = self.neutral_qpos()
             d.qvel[self.dof_adr] = 0.0
