@@ -140,13 +140,11 @@ def plot(kf, kmlf, hd, out_dir: Path):
     labels = [lab for lab, _ in DAMPING]
     fig, (a0, a1, a2) = plt.subplots(1, 3, figsize=(17, 4.6), constrained_layout=True)
     _grid_panel(a0, kf, "damping", labels, labels,
-                "Upright KF from neutral, 0.1 g pulse at 0.5 s: head CG range
-"
+                "Upright KF from neutral, 0.1 g pulse at 0.5 s: head CG range\n"
                 "over the last 0.5 s (mm); ✓ = settled by SPEC §4.2")
     a0.set_ylabel("intervertebral damping")
     im = _grid_panel(a1, kmlf, "k_L_per_m", KL, [f"{k:g}" for k in KL],
-                     "Upright KMLF from neutral, same pulse (arms MLF), HYOID damping:
-"
+                     "Upright KMLF from neutral, same pulse (arms MLF), HYOID damping:\n"
                      "head CG range over the last 0.5 s (mm); ✓ = settled")
     a1.set_ylabel("k_L (1/m); reference 500")
     fig.colorbar(im, ax=a1, label="log10 range (mm)")
@@ -159,8 +157,7 @@ def plot(kf, kmlf, hd, out_dir: Path):
     a2.set_xticks(x, labels, fontsize=8)
     a2.set_xlabel("intervertebral damping")
     a2.set_ylabel("head CG x′ (mm)")
-    a2.set_title("Head drop 0°, KMLF, reference gains:
-first forward peak and most backward x′ (0–400 ms)", fontsize=9)
+    a2.set_title("Head drop 0°, KMLF, reference gains:\nfirst forward peak and most backward x′ (0–400 ms)", fontsize=9)
     a2.legend(fontsize=7)
     out_dir.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_dir / "stability_evidence.png", dpi=130, metadata={"Software": None})
