@@ -127,6 +127,8 @@ def markdown_table(rows: list[dict], floatfmt: str = "{:.1f}") -> str:
 RUN_MARKER = ".neckreflex-run.json"
 #: marker file in a temporary folder while it is being written: the writer's pid and host
 TMP_MARKER = ".neckreflex-tmp.json"
+#: marker file written into a replaced folder (renamed ``.<name>.old-*``) until it is removed
+OLD_MARKER = ".neckreflex-old.json"
 
 
 class OutDirRefused(ValueError):
@@ -145,6 +147,45 @@ def _abs(path) -> Path:
 
 def _listing(folder: Path) -> set[str]:
     return {p.relative_to(folder).as_posix() for p in folder.rglob("*") if not p.is_dir()}
+
+
+def _folders(folder: Path) -> set[str]:
+    """Sub-folders of ``folder`` (relative; symbolic links to folders are not followed or listed)."""
+    return {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_dir() and not p.is_symlink()}
+
+
+def foreign_entries(folder: Path, marker: dict, own: tuple[str, ...] = (RUN_MARKER,)) -> list[str]:
+    """Entries of ``folder`` that neckreflex did not write, by its ``marker`` (the run marker's
+    ``files`` and ``folders``; a folder holding a listed file counts as written): anything else
+    of any kind (a file, a folder, a symbolic link, a FIFO), and a listed name that is no longer
+    a regular file. Symbolic links are never followed. Names of ``own`` (markers) are allowed."""
+    files = {str(f) for f in marker.get("files", []) if isinstance(f, str)}
+    dirs = {str(d) for d in marker.get("folders", []) if isinstance(d, str)}
+    for f in files:
+        parts = f.split("/")[:-1]
+        dirs.update("/".join(parts[:i]) for i in range(1, len(parts) + 1))
+    out = []
+    for root, subdirs, names in os.walk(folder):  # os.walk does not follow links to folders
+        rel_root = Path(root).relative_to(folder).as_posix()
+        rel = (lambda n: n) if rel_root == "." else (lambda n, r=rel_root: f"{r}/{n}")
+        for d in list(subdirs):
+            q = Path(root) / d
+            if q.is_symlink():
+                out.append(f"{rel(d)} (symbolic link)")
+                subdirs.remove(d)
+            elif rel(d) not in dirs:
+                out.append(f"{rel(d)}/ (folder)")
+                subdirs.remove(d)  # its contents are foreign too; one name says it
+        for n in names:
+            q = Path(root) / n
+            name = rel(n)
+            if q.is_symlink():
+                out.append(f"{name} (symbolic link)")
+            elif not q.is_file():
+                out.append(f"{name} (not a regular file)")
+            elif name not in files and name not in own:
+                out.append(name)
+    return sorted(out)
 
 
 def _protected(p: Path) -> str | None:
@@ -218,17 +259,19 @@ def check_out_dir(path, *, force: bool = False) -> Path:
                     "and was not written by neckreflex; it would be replaced. Choose another "
                     "--out, or pass --force to replace it")
             try:
-                written = set(json.loads(marker.read_text()).get("files", []))
+                doc = json.loads(marker.read_text())
+                if not isinstance(doc, dict) or not isinstance(doc.get("files", []), list):
+                    raise TypeError
             except (ValueError, OSError, AttributeError, TypeError):
                 raise OutDirRefused(f"output folder {raw}: its {RUN_MARKER} is unreadable, so what "
                                     "neckreflex wrote there cannot be told from your files; choose "
                                     "another --out, or pass --force to replace it") from None
-            extra = sorted(_listing(p) - written - {RUN_MARKER})
+            extra = foreign_entries(p, doc)
             if extra:
                 raise OutDirRefused(
-                    f"output folder {raw}: holds {len(extra)} file(s) neckreflex did not write "
-                    f"({', '.join(extra[:3])}{', …' if len(extra) > 3 else ''}); move them, choose "
-                    "another --out, or pass --force to replace the folder")
+                    f"output folder {raw}: holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} "
+                    f"neckreflex did not write ({', '.join(extra[:3])}{', …' if len(extra) > 3 else ''}); "
+                    "move them, choose another --out, or pass --force to replace the folder")
     return p
 
 
@@ -259,7 +302,12 @@ def check_resumable_out_dir(path, *, marker: str | tuple[str, ...], command: str
 
 
 def stale_temporaries(final) -> list[tuple[Path, int | None, bool]]:
-    """Temporary siblings of ``final`` left by earlier runs: (path, writer pid, writer alive)."""
+    """Temporary siblings of ``final`` left by earlier runs: (path, writer pid, writer alive).
+
+    A folder counts only when neckreflex's own marker inside it proves it: a
+    :data:`TMP_MARKER` (a folder being written) or an :data:`OLD_MARKER` (a replaced folder
+    not yet removed) that names this very folder and this host. A folder is never taken for
+    neckreflex's by its name (a copy named ``.out.old-backup`` is the user's)."""
     final = _abs(final)
     out = []
     if not final.parent.is_dir():
@@ -268,19 +316,38 @@ def stale_temporaries(final) -> list[tuple[Path, int | None, bool]]:
     for q in final.parent.glob(f".{final.name}.*"):
         if not q.is_dir() or q.is_symlink():
             continue
-        tm = q / TMP_MARKER
-        if tm.is_file():
-            try:
-                info = json.loads(tm.read_text())
-                pid, h = int(info["pid"]), info.get("host")
-            except (ValueError, OSError, KeyError, TypeError):
-                continue
-            alive = h == host and _pid_alive(pid)
-            if h == host:
-                out.append((q, pid, alive))
-        elif (q / RUN_MARKER).is_file() and ".old-" in q.name:  # a replaced folder not yet removed
-            out.append((q, None, False))
+        for name in (TMP_MARKER, OLD_MARKER):
+            tm = q / name
+            if tm.is_file() and not tm.is_symlink():
+                try:
+                    info = json.loads(tm.read_text())
+                    pid, h, folder = int(info["pid"]), info.get("host"), info.get("folder")
+                except (ValueError, OSError, KeyError, TypeError, AttributeError):
+                    continue
+                if h == host and folder == q.name:
+                    out.append((q, pid, _pid_alive(pid)))
+                break
     return out
+
+
+def _stale_foreign(q: Path) -> list[str]:
+    """What in a stale temporary folder ``q`` neckreflex cannot show it wrote. A replaced folder
+    (:data:`OLD_MARKER`) holds only what its run marker lists; a folder being written
+    (:data:`TMP_MARKER`: there is no list yet) only regular files and folders."""
+    if (q / OLD_MARKER).is_file():
+        try:
+            doc = json.loads((q / RUN_MARKER).read_text())
+            doc = doc if isinstance(doc, dict) else {}
+        except (OSError, ValueError):
+            doc = {}
+        return foreign_entries(q, doc, own=(RUN_MARKER, OLD_MARKER))
+    bad = []
+    for root, subdirs, names in os.walk(q):
+        for n in subdirs + names:
+            e = Path(root) / n
+            if e.is_symlink() or not (e.is_dir() or e.is_file()):
+                bad.append(e.relative_to(q).as_posix())
+    return sorted(bad)
 
 
 def _pid_alive(pid: int) -> bool:
@@ -307,10 +374,16 @@ def prepare_out_dir(path, *, force: bool = False, notify=None) -> Path:
             if notify:
                 notify(f"another neckreflex process (pid {pid}) is writing {q}")
             continue
+        foreign = _stale_foreign(q)
+        if foreign:
+            if notify:
+                notify(f"left the temporary folder {q} of an interrupted run (pid {pid}) in place: it holds "
+                       f"{len(foreign)} entr{'y' if len(foreign) == 1 else 'ies'} neckreflex did not write "
+                       f"({', '.join(foreign[:3])}{', …' if len(foreign) > 3 else ''}); remove it yourself")
+            continue
         shutil.rmtree(q, ignore_errors=True)
         if notify:
-            who = f" by an interrupted run (pid {pid})" if pid else ""
-            notify(f"removed the temporary folder {q} left{who}")
+            notify(f"removed the temporary folder {q} left by an interrupted run (pid {pid})")
     return p
 
 
@@ -347,13 +420,14 @@ def atomic_dir(final: Path, *, overwrite: bool = True, force: bool = False, comm
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = _mkdtemp_umask(f".{final.name}.", final.parent)
     try:
-        (tmp / TMP_MARKER).write_text(json.dumps({"pid": os.getpid(), "host": platform.node()}))
+        (tmp / TMP_MARKER).write_text(json.dumps({"pid": os.getpid(), "host": platform.node(),
+                                                  "folder": tmp.name}))
         yield tmp
         (tmp / TMP_MARKER).unlink()
         files = sorted(_listing(tmp))
         marker = {"written_by": "neckreflex", "command": command or " ".join(sys.argv[:1] + sys.argv[1:]),
                   "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                  **provenance(), "files": files}
+                  **provenance(), "files": files, "folders": sorted(_folders(tmp))}
         write_json(tmp / RUN_MARKER, marker)
         old = None
         if final.exists():
@@ -365,10 +439,14 @@ def atomic_dir(final: Path, *, overwrite: bool = True, force: bool = False, comm
                 old = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=final.parent))
                 old.rmdir()
                 final.rename(old)
+                with contextlib.suppress(OSError):  # what proves it ours to a later run, if killed now
+                    (old / OLD_MARKER).write_text(json.dumps({"pid": os.getpid(), "host": platform.node(),
+                                                              "folder": old.name, "replaces": final.name}))
             try:
                 tmp.rename(final)
             except BaseException:
                 if old is not None:
+                    (old / OLD_MARKER).unlink(missing_ok=True)
                     old.rename(final)  # put the previous result back
                 raise
     except BaseException:

@@ -1,0 +1,150 @@
+"""The CLI's promises under hostile probing (issue 15): nothing of the user's is lost, nothing
+that looks like a result is garbage, every refusal is one line before anything is written.
+
+Every case runs ``python -m neckreflex`` in a subprocess (helpers of ``test_cli_safety``) and
+checks the exact exit code, exactly one ``error:`` (or ``warning:``) line, and, where nothing
+may be written, that the folder is the same before and after (files, folders and links).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from test_cli_safety import SHORT, _env, error_line, needs_proc, run_cli, tagged_processes
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def tree(folder: Path) -> dict:
+    """Everything under ``folder``, links not followed: path -> ('dir',) / ('link', target) /
+    ('file', bytes) / ('other',)."""
+    out = {}
+    for root, dirs, files in os.walk(folder):
+        for n in dirs + files:
+            p = Path(root) / n
+            rel = p.relative_to(folder).as_posix()
+            if p.is_symlink():
+                out[rel] = ("link", os.readlink(p))
+            elif p.is_dir():
+                out[rel] = ("dir",)
+            elif p.is_file():
+                out[rel] = ("file", p.read_bytes())
+            else:
+                out[rel] = ("other",)
+    return out
+
+
+def lines(r, prefix: str) -> list[str]:
+    return [ln for ln in r.stderr.splitlines() if ln.startswith(prefix)]
+
+
+def only_tool_lines(r) -> None:
+    """stderr holds only the tool's own one-line forms (no raw warning, log line or traceback)."""
+    for ln in r.stderr.splitlines():
+        if ln.strip() and "━" not in ln and not ln.lstrip().startswith(("calibration", "sweep", "morris")):
+            assert ln.startswith(("error:", "warning:", "note:")), r.stderr
+
+
+def dead_pid() -> int:
+    p = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    return int(p.stdout)
+
+
+# ------------------------------------------------------------------ 1, 2: data loss
+@needs_proc
+def test_1_any_entry_not_written_by_neckreflex_blocks_the_replace(tmp_path):
+    r = run_cli(["simulate", *SHORT, "--out", "keep"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "data.csv").write_text("precious\n")
+    (tmp_path / "keep" / "mydata_link").symlink_to("../mine")
+    (tmp_path / "keep" / "my_notes_dir").mkdir()
+    (tmp_path / "keep" / "figures_link").symlink_to("/")  # any link, wherever it points
+    before = tree(tmp_path)
+    r = run_cli(["simulate", *SHORT, "--out", "keep"], tmp_path)
+    assert r.returncode == 2
+    line = error_line(r)
+    assert "3 entries neckreflex did not write" in line and "my_notes_dir" in line and "mydata_link" in line
+    assert "simulation" not in r.stdout and tree(tmp_path) == before
+    # one at a time: each kind alone is refused
+    (tmp_path / "keep" / "mydata_link").unlink()
+    (tmp_path / "keep" / "figures_link").unlink()
+    before = tree(tmp_path)
+    r = run_cli(["simulate", *SHORT, "--out", "keep"], tmp_path)
+    assert r.returncode == 2 and "my_notes_dir/ (folder)" in error_line(r) and tree(tmp_path) == before
+    # a listed file replaced by a link (even to a file of the run) is not neckreflex's file
+    (tmp_path / "keep" / "my_notes_dir").rmdir()
+    (tmp_path / "keep" / "summary.json").rename(tmp_path / "mine" / "summary.json")
+    (tmp_path / "keep" / "summary.json").symlink_to(tmp_path / "mine" / "summary.json")
+    before = tree(tmp_path)
+    r = run_cli(["simulate", *SHORT, "--out", "keep"], tmp_path)
+    assert r.returncode == 2 and "summary.json (symbolic link)" in error_line(r) and tree(tmp_path) == before
+    # what it wrote, folders included, is still replaced
+    (tmp_path / "keep" / "summary.json").unlink()
+    r = run_cli(["simulate", "--duration", "0.02", "--out", "keep2"], tmp_path)  # with plots
+    assert r.returncode == 0, r.stderr
+    marker = json.loads((tmp_path / "keep2" / ".neckreflex-run.json").read_text())
+    assert "folders" in marker
+    r = run_cli(["simulate", *SHORT, "--out", "keep2"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "mine" / "data.csv").read_text() == "precious\n"
+
+
+def _stale(folder: Path, kind: str, pid: int, files: dict, *, run_files=None) -> None:
+    folder.mkdir()
+    info = {"pid": pid, "host": platform.node(), "folder": folder.name}
+    if kind == "tmp":
+        (folder / ".neckreflex-tmp.json").write_text(json.dumps(info))
+    else:
+        (folder / ".neckreflex-old.json").write_text(json.dumps({**info, "replaces": "keep"}))
+        (folder / ".neckreflex-run.json").write_text(json.dumps({"written_by": "neckreflex",
+                                                                 "files": run_files or sorted(files)}))
+    for name, text in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_text(text)
+
+
+@needs_proc
+def test_2_hidden_siblings_are_removed_only_when_proven_neckreflexs_own(tmp_path):
+    r = run_cli(["simulate", *SHORT, "--out", "keep"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    # the user's backup copy of a run folder, named like a replaced one, with notes added
+    backup = tmp_path / ".keep.old-backup-2024"
+    subprocess.run(["cp", "-r", str(tmp_path / "keep"), str(backup)], check=True)
+    (backup / "notes.txt").write_text("my notes")
+    # a copy of a temporary folder under another name: its marker names another folder
+    pid = dead_pid()
+    _stale(tmp_path / ".keep.copyofmine", "tmp", pid, {"a.csv": "1"})
+    (tmp_path / ".keep.copyofmine" / ".neckreflex-tmp.json").write_text(
+        json.dumps({"pid": pid, "host": platform.node(), "folder": ".keep.abc123"}))
+    # neckreflex's own, stale, but holding something it did not write: left, with a note
+    _stale(tmp_path / ".keep.old-x1", "old", pid, {"summary.json": "{}", "notes.txt": "mine"},
+           run_files=["summary.json"])
+    _stale(tmp_path / ".keep.t2", "tmp", pid, {"kinematics.csv": "1"})
+    (tmp_path / ".keep.t2" / "link").symlink_to(tmp_path / "keep")
+    kept = {p: tree(tmp_path / p) for p in (".keep.old-backup-2024", ".keep.copyofmine", ".keep.old-x1", ".keep.t2")}
+    # neckreflex's own and clean: removed, with a whole sentence
+    _stale(tmp_path / ".keep.old-x2", "old", pid, {"summary.json": "{}", "figures/a.png": "x"})
+    _stale(tmp_path / ".keep.t3", "tmp", pid, {"runs/a/kinematics.csv": "1"})
+    r = run_cli(["simulate", *SHORT, "--out", "keep"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    notes = lines(r, "note:")
+    assert not lines(r, "error:") and len(notes) == 4, r.stderr
+    removed = [n for n in notes if n.startswith("note: removed the temporary folder")]
+    assert len(removed) == 2 and all(n.endswith(f"left by an interrupted run (pid {pid})") for n in removed)
+    left = [n for n in notes if "in place" in n]
+    assert len(left) == 2 and any("notes.txt" in n for n in left) and any("link" in n for n in left)
+    assert all(n.endswith("remove it yourself") for n in left)
+    assert not (tmp_path / ".keep.old-x2").exists() and not (tmp_path / ".keep.t3").exists()
+    assert {p: tree(tmp_path / p) for p in kept} == kept
+    assert (backup / "notes.txt").read_text() == "my notes"
