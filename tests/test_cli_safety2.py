@@ -148,3 +148,93 @@ def test_2_hidden_siblings_are_removed_only_when_proven_neckreflexs_own(tmp_path
     assert not (tmp_path / ".keep.old-x2").exists() and not (tmp_path / ".keep.t3").exists()
     assert {p: tree(tmp_path / p) for p in kept} == kept
     assert (backup / "notes.txt").read_text() == "my notes"
+
+
+# ------------------------------------------------------------------ 3, 9: calibrate validates first, never installs garbage
+CAL_SPEC = """[calibration]
+data = {data}
+seed = 1
+max_evaluations = 2
+popsize = 2
+dt_s = {dt}
+[[parameters]]
+name = "{p1}"
+lower = {lo1}
+upper = {hi1}
+scale = "linear"
+start = {s1}
+source = "test"
+[[parameters]]
+name = "{p2}"
+lower = {lo2}
+upper = {hi2}
+scale = "linear"
+start = {s2}
+source = "test"
+"""
+GAINS = dict(p1="controller.k_L_per_m", lo1=25.0, hi1=1000.0, s1=500.0,
+             p2="controller.k_thetadot_s", lo2=0.1, hi2=0.9, s2=0.47)
+
+
+@needs_proc
+@pytest.mark.parametrize("data, dt, words", [
+    ('"falling_heads_training"', 0.0003, "multiple of dt_s"),
+    ('"falling_heads_evaluation"', 0.0005, "'falling_heads_evaluation': not found"),
+    ('"cal.toml"', 0.0005, "volunteer data cal.toml: not a JSON file"),
+    ('"."', 0.0005, "not a regular file"),
+])
+def test_3_9_calibrate_refuses_bad_spec_before_writing(tmp_path, data, dt, words):
+    (tmp_path / "cal.toml").write_text(CAL_SPEC.format(data=data, dt=dt, **GAINS))
+    before = tree(tmp_path)
+    t0 = time.monotonic()
+    r = run_cli(["calibrate", "cal.toml", "--out", "co", "--workers", "0"], tmp_path)
+    assert r.returncode == 2, r.stderr
+    line = error_line(r)
+    assert words in line and "cal.toml" in line and "Error(" not in line, line
+    assert tree(tmp_path) == before  # no co folder, no calibrated.toml
+    assert time.monotonic() - t0 < 30
+
+
+@needs_proc
+def test_write_preset_never_installs_a_failed_fit(tmp_path):
+    """Every evaluation fails (delays off the dt grid away from the valid start values): exit 1,
+    no calibrated.toml, and the package's `calibrated` preset is untouched."""
+    from neckreflex.presets import preset_path
+
+    installed = preset_path("calibrated")
+    saved = installed.read_bytes()
+    (tmp_path / "cal.toml").write_text(CAL_SPEC.format(
+        data='"falling_heads_training"', dt=0.0005, p1="controller.delay_K_s", lo1=0.01, hi1=0.03, s1=0.02,
+        p2="controller.delay_ML_s", lo2=0.005, hi2=0.02, s2=0.01))
+    try:
+        r = run_cli(["calibrate", "cal.toml", "--out", "co", "--workers", "0", "--write-preset"], tmp_path)
+        assert installed.read_bytes() == saved
+    finally:
+        if installed.read_bytes() != saved:
+            installed.write_bytes(saved)
+    assert r.returncode == 1, r.stderr
+    line = error_line(r)
+    assert "none of the 2 evaluations succeeded" in line and "no preset" in line
+    assert "installed as preset" not in r.stdout
+    assert not (tmp_path / "co" / "calibrated.toml").exists()
+    rows = (tmp_path / "co" / "evaluations.csv").read_text().splitlines()
+    assert len(rows) == 3 and all(",failed," in ln for ln in rows[1:])  # auditable: every evaluation kept
+
+
+def test_no_preset_text_from_a_non_finite_fit():
+    from neckreflex.studies.calibration import check_installable
+
+    agree = {m: {"sim": 0.1, "mean": 0.1, "sd": 0.01, "z": 0.0} for m in
+             ("supine.drop_m", "supine.rotation_rad", "prone.drop_m", "prone.rotation_rad")}
+    good = {"best": {"status": "ok", "objective": 1.5, "parameters": {"controller.k_L_per_m": 300.0},
+                     "agreement": agree}}
+    text = "[provenance]\nfinal_objective = 1.5\n[controller]\nk_L_per_m = 300.0\n"
+    check_installable(good, text)
+    for bad, t in [({**good["best"], "status": "failed"}, text),
+                   ({**good["best"], "objective": float("nan")}, text),
+                   ({**good["best"], "objective": float("inf")}, text),
+                   ({**good["best"], "agreement": {**agree, "prone.drop_m": {**agree["prone.drop_m"], "z": float("nan")}}}, text),
+                   (good["best"], text.replace("1.5", "nan")),
+                   (good["best"], text.replace("300.0", "301.0"))]:
+        with pytest.raises(ValueError, match="not installed"):
+            check_installable({"best": bad}, t)

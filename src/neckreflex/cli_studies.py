@@ -11,8 +11,27 @@ PRESET_HELP = "Parameter set under every run: reference (the paper's values) or 
 
 
 def _fail(msg: str, code: int = 2) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(code=code)
+    from neckreflex.cli_errors import fail
+
+    fail(msg, code)  # one line, whatever the message holds
+
+
+def _interrupted(what: str) -> None:
+    """One ``error:`` line for an interrupted many-run command, exit 130."""
+    from neckreflex.cli_errors import received_signal
+
+    _fail(f"interrupted by {received_signal() or 'SIGINT'}; {what}", code=130)
+
+
+def _capped_workers(workers: int, n_runs: int) -> int:
+    """``--workers`` capped at the CPU cores and the runs (as ``reproduce`` does), with a note."""
+    from neckreflex.cli_errors import note
+    from neckreflex.experiments.study import effective_workers
+
+    n, why = effective_workers(workers, max(1, n_runs))
+    if why:
+        note(why)
+    return n
 
 
 def _out_dir(out: Path, marker, command: str) -> Path:
@@ -156,6 +175,7 @@ def calibrate(
     write_preset: bool = typer.Option(False, "--write-preset", help="Install the result as the package's `calibrated` preset."),
 ) -> None:
     """Fit ≤ 4 declared parameters to the training volunteers with CMA-ES (SPEC §5)."""
+    from neckreflex.studies.calibration import CalibrationFailed, check_installable, check_spec
     from neckreflex.studies.calibration import calibrate as run_calibration
     from neckreflex.studies.calibration import read_spec
 
@@ -164,9 +184,12 @@ def calibrate(
         _require("dask.distributed", "studies")
     try:
         spec = read_spec(spec_file)
+        check_spec(spec)  # the data and one evaluation's scenarios, before anything is written
     except ValueError as exc:
         _fail(str(exc))
     _out_dir(out, ("calibration.json", "calibration-run.json"), "calibrate")
+    if workers > 0 and not scheduler:
+        workers = _capped_workers(workers, spec.popsize * 2)  # a generation: popsize x 2 conditions
     client = None
     try:
         if workers > 0 or scheduler:
@@ -182,9 +205,10 @@ def calibrate(
             s = run_calibration(spec, out, client=client, on_eval=on_eval)
     except ValueError as exc:
         _fail(str(exc))
+    except CalibrationFailed as exc:
+        _fail(str(exc), code=1)
     except KeyboardInterrupt:
-        typer.echo(f"interrupted: evaluations so far are in {out / 'evaluations.csv'}; rerun to resume", err=True)
-        raise typer.Exit(code=130)
+        _interrupted(f"evaluations so far are in {out / 'evaluations.csv'}; rerun to resume")
     finally:
         if client is not None:
             from neckreflex.studies.sweep import close_client
@@ -202,7 +226,11 @@ def calibrate(
         from neckreflex.presets import parse, preset_path
 
         text = (out / "calibrated.toml").read_text()
-        parse(text, "calibrated")
+        try:
+            check_installable(s, text)  # never a preset from a failed or non-finite fit
+            parse(text, "calibrated")
+        except ValueError as exc:
+            _fail(str(exc), code=1)
         preset_path("calibrated").write_text(text)
         typer.echo(f"installed as preset 'calibrated': {preset_path('calibrated')}")
 

@@ -128,8 +128,36 @@ def parse_spec(text: str, source: str = "<spec>") -> CalibrationSpec:
 def read_spec(path) -> CalibrationSpec:
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"calibration spec {path}: not found")
+        raise ValueError(f"calibration spec {path}: " + ("not a regular file" if path.exists() else "not found"))
     return parse_spec(path.read_text(), str(path))
+
+
+def check_spec(spec: CalibrationSpec) -> dict:
+    """Everything that can fail on the spec's input, before anything is written or run: the
+    volunteer data, and the protocol scenario of every condition at the start values (dt_s,
+    controller and plant values, tuning table). Raises ``ValueError`` naming the spec; returns
+    the data."""
+    from neckreflex.experiments.runner import validate
+    from neckreflex.experiments.scenario import Scenario
+
+    try:
+        data = volunteers.load(spec.data)
+    except ValueError as exc:
+        raise ValueError(f"calibration spec {spec.source}: [calibration] data: {exc}") from None
+    if spec.targets is not None:
+        data = {**data, "conditions": spec.targets, "sha256": "synthetic", "path": "synthetic"}
+    start = {p.name: _start_value(p, spec.preset) for p in spec.parameters}
+    for cond, scn in volunteers.protocol_scenarios(data, dt_s=spec.dt_s).items():
+        try:
+            validate(Scenario.from_dict(resolve(scn, start, spec.preset)))
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"calibration spec {spec.source}: the {cond} protocol run at the start "
+                             f"values: {exc}") from None
+    return data
+
+
+class CalibrationFailed(RuntimeError):
+    """No evaluation of a fit succeeded with a finite objective: nothing to install (exit 1)."""
 
 
 def _start_value(p: Parameter, preset: str) -> float:
@@ -216,10 +244,8 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
     except ImportError:
         raise ValueError("calibration needs cma: pip install 'neckreflex[studies]'") from None
     out_dir = Path(out_dir)
+    data = check_spec(spec)  # bad input fails here, before the folder is made
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = volunteers.load(spec.data)
-    if spec.targets is not None:  # synthetic targets (tests): same structure as the file
-        data = {**data, "conditions": spec.targets, "sha256": "synthetic", "path": "synthetic"}
     meta_path = out_dir / "calibration.json"
     if meta_path.exists():
         old = json.loads(meta_path.read_text())
@@ -292,7 +318,9 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
                     w.writerow(rec)
                     fh.flush()
                     cache[k] = rec
-                if best is None or f < best[0]:
+                # the best SUCCESSFUL evaluation (a failed one scores PENALTY, which a poor but
+                # successful one may exceed): a preset is never made from a failed run
+                if rec.get("status") == "ok" and math.isfinite(f) and (best is None or f < best[0]):
                     best = (f, values, rec)
                 if on_eval:
                     on_eval(rec)
@@ -302,6 +330,12 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
             gen += 1
     finally:
         fh.close()
+    if best is None:
+        errs = [str(r.get("error", "")) for r in cache.values() if r.get("status") != "ok" and r.get("error")]
+        raise CalibrationFailed(
+            f"calibration: none of the {n_eval} evaluations succeeded with a finite objective "
+            f"(first error: {errs[0] if errs else 'none recorded'}); no calibrated.toml was written "
+            f"and no preset can be installed; every evaluation is in {ev_path}")
     f_best, v_best, rec_best = best
     agree_best = {m: {"sim": float(rec_best[f"sim.{m}"]), "z": float(rec_best[f"z.{m}"])} for m in
                   (f"{c}.{mm}" for c, mm in volunteers.MEASURES)}
@@ -323,19 +357,45 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
                       "popsize": spec.popsize, "sigma0_unit": spec.sigma0, "coordinates": "each parameter mapped to [0, 1] (log or linear)",
                       "max_evaluations": spec.max_evaluations, "stop": {k: str(v) for k, v in es.stop().items()}},
         "evaluations": n_eval, "evaluations_reused_from_file": reused,
-        "best": {"parameters": v_best, "objective": f_best, "agreement": agree_best},
+        "best": {"parameters": v_best, "objective": f_best, "agreement": agree_best, "status": "ok"},
         "within_one_sd": bool(all(abs(a["z"]) <= 1.0 for a in agree_best.values())),
         # a fitted value on (within 1 % of the range of) its bound: the optimum may lie outside
         "at_bounds": [p.name for p in spec.parameters
                       if min(p.to_unit(v_best[p.name]), 1.0 - p.to_unit(v_best[p.name])) < AT_BOUND_UNIT],
         "wall_s": time.perf_counter() - t0,
     }
+    text = preset_text(summary)  # raises on a non-finite value: nothing is written then
     meta_path.write_text(json.dumps(summary, indent=2) + "\n")
-    (out_dir / "calibrated.toml").write_text(preset_text(summary))
+    (out_dir / "calibrated.toml").write_text(text)
     return summary
 
 
+def check_installable(summary: dict, text: str) -> None:
+    """Raise ``ValueError`` unless ``text`` (a calibrated.toml) comes from a successful, finite fit
+    whose values are the summary's: what ``calibrate --write-preset`` installs."""
+    b = summary.get("best") or {}
+    f = b.get("objective")
+    zs = [a.get("z") for a in (b.get("agreement") or {}).values()]
+    if not (b.get("status") == "ok" and isinstance(f, (int, float)) and math.isfinite(f) and len(zs) == len(volunteers.MEASURES)
+            and all(isinstance(z, (int, float)) and math.isfinite(z) for z in zs)):
+        raise ValueError(f"calibration: the fit's best evaluation failed, or its objective ({f!r}) or agreement "
+                         "is not finite; the preset was not installed")
+    doc = tomllib.loads(text)
+    prov = doc.get("provenance", {})
+    fo = prov.get("final_objective")
+    if not (isinstance(fo, (int, float)) and math.isfinite(fo) and fo == f):
+        raise ValueError("calibration: calibrated.toml does not carry this fit's finite final_objective; "
+                         "the preset was not installed")
+    for name, v in b.get("parameters", {}).items():
+        head, _, tail = name.partition(".")
+        have = doc.get(head, {}).get(tail)
+        if not (isinstance(have, (int, float)) and math.isfinite(have) and have == float(v)):
+            raise ValueError(f"calibration: calibrated.toml's {name} differs from the fit's; the preset was not installed")
+
+
 def _toml_value(v) -> str:
+    if isinstance(v, float) and not math.isfinite(v):
+        raise ValueError(f"calibration: refusing to write a non-finite value ({v}) into a preset")
     if isinstance(v, str):
         return json.dumps(v, ensure_ascii=False)
     if isinstance(v, bool):
@@ -376,6 +436,8 @@ def preset_text(summary: dict) -> str:
                   f"start = {p['start']!r}", f"fitted = {float(summary['best']['parameters'][p['name']])!r}",
                   f"source = {_toml_value(p['source'])}"]
     for m, a in summary["best"]["agreement"].items():
+        if not all(math.isfinite(float(a[k])) for k in ("sim", "mean", "sd", "z")):
+            raise ValueError(f"calibration: refusing to write a preset with a non-finite agreement ({m})")
         key = m.replace(".", "__")
         lines += ["", f"[provenance.agreement.{key}]", f"sim = {a['sim']!r}", f"mean = {a['mean']!r}",
                   f"sd = {a['sd']!r}", f"z = {a['z']!r}"]
@@ -385,4 +447,4 @@ def preset_text(summary: dict) -> str:
 
 
 __all__ = ["Parameter", "CalibrationSpec", "parse_spec", "read_spec", "calibrate", "preset_text",
-           "objective_of", "PENALTY", "MAX_PARAMETERS"]
+           "objective_of", "check_spec", "check_installable", "CalibrationFailed", "PENALTY", "MAX_PARAMETERS"]

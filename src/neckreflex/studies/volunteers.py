@@ -29,6 +29,8 @@ def data_path(name: str = TRAINING) -> Path:
     if name == TRAINING:
         return Path(str(resources.files("neckreflex").joinpath("data", f"{TRAINING}.json")))
     p = Path(name)
+    if p.exists() and not p.is_file():
+        raise ValueError(f"volunteer data {name!r}: not a regular file (give a JSON file, or {TRAINING!r})")
     if not p.is_file():
         raise ValueError(f"volunteer data {name!r}: not found (the packaged set is {TRAINING!r})")
     return p
@@ -46,7 +48,17 @@ def load(name: str = TRAINING) -> dict:
             if not (float(c[mk]) > 0 and float(c[sk]) > 0):
                 raise ValueError(f"{cond}: {mk} and {sk} must be > 0")
     except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"volunteer data {path}: {exc!r} (needs conditions.supine/prone with "
+        if isinstance(exc, json.JSONDecodeError):
+            why = f"not a JSON file ({exc.msg} at line {exc.lineno} column {exc.colno})"
+        elif isinstance(exc, UnicodeDecodeError):
+            why = "not a UTF-8 text file (binary?)"
+        elif isinstance(exc, KeyError):
+            why = f"missing entry {exc}"
+        elif isinstance(exc, OSError):
+            why = exc.strerror or str(exc)
+        else:
+            why = str(exc)
+        raise ValueError(f"volunteer data {path}: {why} (needs conditions.supine/prone with "
                          "loading_direction_deg, window maxima and SDs)") from None
     return {"path": str(path), "sha256": sha256_file(path), "conditions": conds,
             "citation": doc.get("study", ""), "dataset": doc.get("dataset", "")}
