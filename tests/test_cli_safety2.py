@@ -238,3 +238,135 @@ def test_no_preset_text_from_a_non_finite_fit():
                    (good["best"], text.replace("300.0", "301.0"))]:
         with pytest.raises(ValueError, match="not installed"):
             check_installable({"best": bad}, t)
+
+
+# ------------------------------------------------------------------ 4, 13, 14: sweep specs
+SWEEP_BASE = '[[base]]\nname = "d"\nduration_s = 0.02\n'
+
+
+@needs_proc
+@pytest.mark.parametrize("params, words", [
+    ('[parameters]\nmethod = "grid"\n[parameters.values]\n"controller.k_theta" = [1.0]\ncontroller.k_theta = [2.0, 3.0]\n',
+     "parameter 'controller.k_theta' is given twice"),
+    ('[parameters]\nmethod = "list"\n[[parameters.points]]\n"controller.k_theta" = 1.0\ncontroller.k_theta = 2.0\n',
+     "parameter 'controller.k_theta' is given twice"),
+    ('[parameters]\nmethod = "morris"\nn = 2\nlevels = [4]\n[parameters.bounds]\n"controller.k_theta" = [1.0, 2.0]\n',
+     "parameters.levels must be an integer >= 2"),
+    ('[parameters]\nmethod = "morris"\nn = 2\nlevels = "four"\n[parameters.bounds]\n"controller.k_theta" = [1.0, 2.0]\n',
+     "parameters.levels must be an integer >= 2"),
+    ('[parameters]\nmethod = "morris"\nn = 2\nlevels = 0\n[parameters.bounds]\n"controller.k_theta" = [1.0, 2.0]\n',
+     "parameters.levels must be an integer >= 2"),
+])
+def test_4_13_bad_sweep_specs_are_one_line_naming_file_and_key(tmp_path, params, words):
+    (tmp_path / "sw.toml").write_text(SWEEP_BASE + params)
+    before = tree(tmp_path)
+    r = run_cli(["sweep", "sw.toml", "--out", "so", "--workers", "1"], tmp_path)
+    assert r.returncode == 2, r.stderr
+    line = error_line(r)
+    assert words in line and "sw.toml" in line and "internal error" not in line
+    assert tree(tmp_path) == before
+
+
+@needs_proc
+def test_4_repeated_values_are_said(tmp_path):
+    (tmp_path / "sw.toml").write_text(SWEEP_BASE + '[parameters]\nmethod = "grid"\n[parameters.values]\n'
+                                      '"controller.k_theta" = [1.0, 1.0, 1.0]\n')
+    r = run_cli(["sweep", "sw.toml", "--out", "so", "--workers", "1"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    notes = lines(r, "note:")
+    assert len(notes) == 1 and "repeats 1.0" in notes[0] and "one run" in notes[0], r.stderr
+    assert not lines(r, "error:") and not lines(r, "warning:")
+    assert "1 planned runs" in r.stdout
+
+
+@needs_proc
+def test_14_third_party_warnings_are_the_tools_one_line_form(tmp_path):
+    (tmp_path / "sw.toml").write_text(SWEEP_BASE + '[parameters]\nmethod = "sobol"\nn = 3\n[parameters.bounds]\n'
+                                      '"controller.k_theta" = [1.0, 2.0]\n')
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "x.txt").write_text("x")  # refused after the spec is read: nothing runs
+    before = tree(tmp_path)
+    r = run_cli(["sweep", "sw.toml", "--out", "mine"], tmp_path)
+    assert r.returncode == 2 and "not empty" in error_line(r)
+    warned = lines(r, "warning:")
+    assert len(warned) == 1 and warned[0].startswith("warning: SALib: UserWarning:") and "power of 2" in warned[0]
+    assert "site-packages" not in r.stderr and "qrng" not in r.stderr
+    only_tool_lines(r)
+    assert tree(tmp_path) == before
+
+
+@needs_proc
+def test_14_interrupted_sweep_is_one_error_line(tmp_path):
+    (tmp_path / "sw.toml").write_text('[[base]]\nname = "d"\nduration_s = 2.0\n[parameters]\nmethod = "grid"\n'
+                                      '[parameters.values]\n"controller.k_theta" = [1.0, 1.1, 1.2, 1.3]\n')
+    tag = uuid.uuid4().hex
+    p = subprocess.Popen([sys.executable, "-m", "neckreflex", "sweep", "sw.toml", "--out", "so", "--workers", "1"],
+                         cwd=tmp_path, env=_env(tag), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while len(tagged_processes(tag)) < 2 and time.monotonic() - t0 < 60:  # the cluster's worker is up
+        assert p.poll() is None, p.communicate()
+        time.sleep(0.1)
+    time.sleep(2.0)
+    p.send_signal(2)  # SIGINT, as Ctrl-C
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    r = type("R", (), {"stderr": err, "stdout": out})
+    line = error_line(r)
+    assert line.startswith("error: interrupted by SIGINT;") and "rerun to resume" in line
+    assert not [ln for ln in err.splitlines() if ln.startswith("interrupted")]
+    t0 = time.monotonic()
+    while tagged_processes(tag) and time.monotonic() - t0 < 10:
+        time.sleep(0.1)
+    assert not tagged_processes(tag)
+
+
+# ------------------------------------------------------------------ 7, 8, 11: checked before writing, capped
+@needs_proc
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "not a url"])
+def test_7_unreachable_scheduler_writes_nothing(tmp_path, address):
+    (tmp_path / "sw.toml").write_text(SWEEP_BASE)
+    before = tree(tmp_path)
+    r = run_cli(["sweep", "sw.toml", "--out", "so", "--scheduler", address], tmp_path)
+    assert r.returncode == 2
+    assert f"--scheduler {address}" in error_line(r)
+    assert tree(tmp_path) == before
+
+
+@needs_proc
+def test_8_sensitivity_docs_checked_before_any_run(tmp_path):
+    (tmp_path / "sw.toml").write_text(SWEEP_BASE + '[parameters]\nmethod = "morris"\nn = 2\n[parameters.bounds]\n'
+                                      '"controller.k_theta" = [1.0, 2.0]\n[[outputs]]\nbase = "d"\nmetric = "peak_time_ms"\n')
+    (tmp_path / "myres.json").write_text("{}\n")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "study.md").write_text("# no markers here\n")
+    before = tree(tmp_path)
+    for docs, words in (("myres.json", "is not a folder"), ("docs", "has no section marked"),
+                        ("nodocs", "no such folder")):
+        t0 = time.monotonic()
+        r = run_cli(["sensitivity", "sw.toml", "--out", "se", "--workers", "1", "--docs", docs], tmp_path)
+        assert r.returncode == 2, r.stderr
+        line = error_line(r)
+        assert f"--docs {docs}" in line and words in line
+        assert tree(tmp_path) == before and time.monotonic() - t0 < 20
+
+
+@needs_proc
+def test_11_sweep_workers_are_capped_with_a_note(tmp_path):
+    from neckreflex.experiments.study import available_cores
+
+    cores = available_cores()
+    asked = cores + 6
+    (tmp_path / "sw.toml").write_text(SWEEP_BASE)
+    tag = uuid.uuid4().hex
+    p = subprocess.Popen([sys.executable, "-m", "neckreflex", "sweep", "sw.toml", "--out", "so", "--workers", str(asked)],
+                         cwd=tmp_path, env=_env(tag), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    most = 0
+    while p.poll() is None:
+        most = max(most, len(tagged_processes(tag)))
+        time.sleep(0.05)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    notes = [ln for ln in err.splitlines() if ln.startswith("note:")]
+    assert len(notes) == 1 and f"--workers {asked} capped to 1" in notes[0], err
+    assert most <= 4, most  # this process, one worker and Dask's helpers: not one per --workers
+    assert not tagged_processes(tag)

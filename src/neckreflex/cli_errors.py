@@ -26,6 +26,7 @@ import os
 import signal
 import sys
 import traceback
+from pathlib import Path
 from typing import NoReturn
 
 import typer
@@ -155,12 +156,50 @@ def route_mujoco_warnings() -> None:
         pass
 
 
+def _warning_origin(filename: str) -> str:
+    """The package a warning comes from (its file's top-level package), not its path."""
+    parts = Path(filename).parts
+    for marker in ("site-packages", "dist-packages"):
+        if marker in parts:
+            i = parts.index(marker)
+            if i + 1 < len(parts):
+                return Path(parts[i + 1]).stem
+    if "neckreflex" in parts:
+        return "neckreflex"
+    return Path(filename).stem or "python"
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):  # pragma: no cover - subprocess tests
+    warn(f"{_warning_origin(str(filename))}: {getattr(category, '__name__', 'Warning')}: {message}")
+
+
+#: what the Dask loggers (in this process and in the embedded cluster's workers, which inherit
+#: the environment) print: the tool's one-line form instead of Dask's timestamped lines
+DASK_LOG_FORMAT = "warning: Dask %(name)s (%(levelname)s): %(message)s"
+
+
+def route_dask_logs() -> None:
+    """Dask's log lines as ``warning: Dask …`` lines. Call before anything imports distributed."""
+    os.environ.setdefault("DASK_DISTRIBUTED__ADMIN__LOG_FORMAT", DASK_LOG_FORMAT)
+    if "distributed" in sys.modules:  # already configured: give its handlers the same form
+        import logging
+
+        for h in logging.getLogger("distributed").handlers:
+            h.setFormatter(logging.Formatter(DASK_LOG_FORMAT))
+
+
 def guarded(func):
-    """Decorator for a Typer command: signals as interrupts, exceptions as one line + exit code."""
+    """Decorator for a Typer command: signals as interrupts, exceptions as one line + exit code,
+    Python warnings of any library as one ``warning:`` line each (no file path, no source line)."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
+        import warnings
+
         previous = install_signal_handlers()
+        shown = warnings.showwarning
+        warnings.showwarning = _show_warning
+        route_dask_logs()
         try:
             return func(*args, **kwargs)
         except typer.Exit:
@@ -179,6 +218,7 @@ def guarded(func):
             echo_error(msg)
             raise typer.Exit(code=code) from None
         finally:
+            warnings.showwarning = shown
             restore_signal_handlers(previous)
 
     return wrapper
@@ -218,6 +258,6 @@ def check_gl_environment() -> str | None:
 
 __all__ = [
     "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_DIVERGED", "EXIT_INTERRUPTED",
-    "EXIT_CODES_HELP", "Interrupted", "guarded", "route_mujoco_warnings", "fail", "warn", "note", "echo_error",
+    "EXIT_CODES_HELP", "Interrupted", "guarded", "route_mujoco_warnings", "route_dask_logs", "fail", "warn", "note", "echo_error",
     "describe_exception", "received_signal", "install_signal_handlers", "restore_signal_handlers", "check_gl_environment",
 ]

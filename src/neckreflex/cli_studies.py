@@ -7,6 +7,8 @@ from typing import Optional
 
 import typer
 
+from neckreflex.cli_errors import note
+
 PRESET_HELP = "Parameter set under every run: reference (the paper's values) or calibrated."
 
 
@@ -25,11 +27,10 @@ def _interrupted(what: str) -> None:
 
 def _capped_workers(workers: int, n_runs: int) -> int:
     """``--workers`` capped at the CPU cores and the runs (as ``reproduce`` does), with a note."""
-    from neckreflex.cli_errors import note
-    from neckreflex.experiments.study import effective_workers
+    from neckreflex.experiments.study import available_cores, effective_workers
 
     n, why = effective_workers(workers, max(1, n_runs))
-    if why:
+    if why and workers > available_cores():  # (the default 2 on a 1-run spec is capped silently)
         note(why)
     return n
 
@@ -64,8 +65,24 @@ def _progress():
 
 
 def _run_sweep_cli(spec, out: Path, workers: int, scheduler, keep_runs: bool, plots: bool, label: str) -> dict:
-    from neckreflex.studies.sweep import run_sweep
+    from neckreflex.studies.sweep import close_client, open_client, run_sweep
 
+    client = None
+    if scheduler:  # reached (or refused) before anything is written into --out
+        try:
+            client = open_client(workers, scheduler)
+        except ValueError as exc:
+            _fail(f"--scheduler {scheduler}: {exc}")
+    else:
+        workers = _capped_workers(workers, len(spec.points) * len(spec.bases))
+    try:
+        return _run_sweep_progress(spec, out, workers, scheduler, keep_runs, plots, label, client, run_sweep)
+    finally:
+        if client is not None:
+            close_client(client)
+
+
+def _run_sweep_progress(spec, out, workers, scheduler, keep_runs, plots, label, client, run_sweep) -> dict:
     with _progress() as prog:
         task = prog.add_task(label, total=None)
 
@@ -77,12 +94,11 @@ def _run_sweep_cli(spec, out: Path, workers: int, scheduler, keep_runs: bool, pl
 
         try:
             return run_sweep(spec, out, workers=workers, scheduler=scheduler, keep_runs=keep_runs, plots=plots,
-                             on_row=on_row, on_plan=on_plan)
+                             client=client, on_row=on_row, on_plan=on_plan)
         except ValueError as exc:
             _fail(str(exc))
         except KeyboardInterrupt:
-            typer.echo(f"interrupted: finished rows are in {out / 'results.csv'}; rerun to resume", err=True)
-            raise typer.Exit(code=130)
+            _interrupted(f"finished rows are in {out / 'results.csv'}; rerun to resume")
 
 
 def sweep(
@@ -105,6 +121,8 @@ def sweep(
     except ValueError as exc:
         _fail(str(exc))
     _out_dir(out, "sweep.json", "sweep")
+    for n in spec.notes:
+        note(n)
     s = _run_sweep_cli(spec, out, workers, scheduler, keep_runs, plots, "sweep")
     c = s["counts_this_call"]
     typer.echo(f"{s['planned']} planned runs: {s['skipped_finished']} already finished, {s['ran']} run now "
@@ -255,6 +273,8 @@ def sensitivity(
         spec = read_spec(spec_file, preset=preset)
         if spec.method != "morris" or not spec.outputs:
             raise ValueError(f"sweep spec {spec_file}: needs parameters.method = \"morris\" and [[outputs]]")
+        if docs:
+            sens.check_docs(docs)  # before any run, not after all of them
     except ValueError as exc:
         _fail(str(exc))
     _out_dir(out, "sweep.json", "sensitivity")

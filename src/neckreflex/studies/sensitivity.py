@@ -157,6 +157,33 @@ def figure(table: list[dict], spec: SweepSpec, stem: Path) -> None:
     plt.close(fig)
 
 
+def check_docs(docs_dir: Path) -> Path:
+    """What :func:`update_docs` needs, checked before any run: ``docs_dir`` is a folder holding a
+    regular, writable ``study.md`` with the marked section, and its ``figures`` folder can be
+    written. Raises ``ValueError`` naming ``--docs``."""
+    docs_dir = Path(docs_dir)
+    if not docs_dir.is_dir():
+        raise ValueError(f"--docs {docs_dir}: " + ("is not a folder (give the documentation folder that holds study.md)"
+                                                   if docs_dir.exists() else "no such folder"))
+    study = docs_dir / "study.md"
+    if study.is_symlink() or not study.is_file():
+        raise ValueError(f"--docs {docs_dir}: {study} " + ("is not a regular file" if study.exists() else "not found"))
+    try:
+        text = study.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--docs {docs_dir}: {study} cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
+    if BEGIN not in text or END not in text:
+        raise ValueError(f"--docs {docs_dir}: {study} has no section marked {BEGIN} … {END}")
+    fig = docs_dir / "figures"
+    if (fig.exists() or fig.is_symlink()) and not fig.is_dir():
+        raise ValueError(f"--docs {docs_dir}: {fig} is not a folder")
+    import os
+
+    if not os.access(study, os.W_OK) or not os.access(fig if fig.is_dir() else docs_dir, os.W_OK | os.X_OK):
+        raise ValueError(f"--docs {docs_dir}: not writable")
+    return study
+
+
 def update_docs(docs_dir: Path, out_dir: Path, md: str) -> Path:
     """Copy the figure into docs_dir/figures and replace the marked section of docs_dir/study.md."""
     import shutil
@@ -174,4 +201,4 @@ def update_docs(docs_dir: Path, out_dir: Path, md: str) -> Path:
     return study
 
 
-__all__ = ["analyse", "write_outputs", "update_docs", "markdown", "figure"]
+__all__ = ["analyse", "write_outputs", "check_docs", "update_docs", "markdown", "figure"]

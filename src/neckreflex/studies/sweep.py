@@ -53,6 +53,7 @@ class SweepSpec:
     outputs: list[dict] = field(default_factory=list)
     text: str = ""
     source: str = ""
+    notes: list[str] = field(default_factory=list)  # one line each, for the user (repeated points)
 
     @property
     def sha256(self) -> str:
@@ -63,10 +64,12 @@ def _flatten_names(d: dict, where: str, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():
         name = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flatten_names(v, where, name + "."))
-        else:
-            out[name] = v
+        sub = _flatten_names(v, where, name + ".") if isinstance(v, dict) else {name: v}
+        for n, x in sub.items():
+            if n in out:  # "a.b" = [...] beside a.b = [...]: one would silently replace the other
+                raise ValueError(f"sweep spec {where}: parameter {n!r} is given twice (a quoted "
+                                 f"\"{n}\" key and a dotted {n} key name the same parameter); give it once")
+            out[n] = x
     return out
 
 
@@ -134,7 +137,10 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
     if method not in METHODS:
         bad(f"parameters.method {method!r}; allowed: {', '.join(METHODS)}")
     problem = sample = None
-    levels = int(par.get("levels", 4))
+    levels = par.get("levels", 4)
+    if isinstance(levels, bool) or not isinstance(levels, int) or levels < 2:
+        bad(f"parameters.levels must be an integer >= 2 (the Morris grid levels), got {levels!r}")
+    notes = []
     if method == "grid":
         vals = _flatten_names(par.get("values", {}), source)
         if not vals:
@@ -142,14 +148,24 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
         for k, v in vals.items():
             if not isinstance(v, list) or not v:
                 bad(f"parameters.values {k!r} must be a non-empty list")
+            reps = sorted({repr(x) for x in v if v.count(x) > 1})
+            if reps:
+                notes.append(f"sweep spec {source}: parameters.values {k!r} repeats {', '.join(reps)}; "
+                             "a repeated point is one run (one row of results.csv)")
         names = list(vals)
         points = [dict(zip(names, combo)) for combo in itertools.product(*(vals[n] for n in names))]
     elif method == "list":
         pts = par.get("points")
         if not isinstance(pts, list) or not pts:
             bad("list needs [[parameters.points]] tables")
+        if not all(isinstance(p, dict) for p in pts):
+            bad("[[parameters.points]] entries must be tables")
         points = [_flatten_names(p, source) for p in pts]
         names = sorted({k for p in points for k in p})
+        n_rep = len(points) - len({json.dumps(p, sort_keys=True, default=str) for p in points})
+        if n_rep:
+            notes.append(f"sweep spec {source}: {n_rep} of the {len(points)} [[parameters.points]] repeat an "
+                         "earlier one; a repeated point is one run (one row of results.csv)")
     else:
         bounds = _flatten_names(par.get("bounds", {}), source)
         if not bounds:
@@ -158,7 +174,7 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
             if not (isinstance(v, list) and len(v) == 2 and all(_num(x) for x in v) and v[0] < v[1]):
                 bad(f"parameters.bounds {k!r} must be [low, high] with low < high, got {v!r}")
         n = par.get("n")
-        if not isinstance(n, int) or n < 1:
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             bad(f"{method} needs parameters.n (a positive integer), got {n!r}")
         names = list(bounds)
         problem = {"num_vars": len(names), "names": names, "bounds": [list(map(float, bounds[k])) for k in names]}
@@ -191,13 +207,14 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
             bad(f"output {o!r}: needs base (one of {sorted(names_seen)}) and metric (one of the row metrics)")
         o.setdefault("label", f"{o['base']}: {o['metric']}")
     return SweepSpec(bases=bases, method=method, names=names, points=points, preset=preset, problem=problem,
-                     sample=sample, levels=levels, seed=seed, outputs=outputs, text=text, source=source)
+                     sample=sample, levels=levels, seed=seed, outputs=outputs, text=text, source=source,
+                     notes=notes)
 
 
 def read_spec(path: str | Path, *, preset: str | None = None) -> SweepSpec:
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"sweep spec {path}: not found")
+        raise ValueError(f"sweep spec {path}: " + ("not a regular file" if path.exists() else "not found"))
     return parse_spec(path.read_text(), str(path), preset=preset, base_dir=path.parent)
 
 
