@@ -370,3 +370,171 @@ def test_11_sweep_workers_are_capped_with_a_note(tmp_path):
     assert len(notes) == 1 and f"--workers {asked} capped to 1" in notes[0], err
     assert most <= 4, most  # this process, one worker and Dask's helpers: not one per --workers
     assert not tagged_processes(tag)
+
+
+# ------------------------------------------------------------------ 5, 15, 17, 18: pulse files
+def _pulse(path: Path, t, ax, header="time_s,ax,ay,az") -> None:
+    z = np.zeros_like(np.asarray(t, dtype=float))
+    np.savetxt(path, np.column_stack([t, ax, z, z]), delimiter=",", header=header, comments="", fmt="%.9g")
+
+
+@needs_proc
+def test_5_pulse_outside_the_run_is_refused(tmp_path):
+    (tmp_path / "late.csv").write_text("time_s,ax_g,ay_g,az_g\n5.0,0,0,0\n5.01,100,0,0\n5.02,0,0,0\n")
+    t = np.arange(0.0, 101.0)
+    _pulse(tmp_path / "ms_late.csv", t, np.where((t >= 10) & (t < 40), -20.0, 0.0))
+    before = tree(tmp_path)
+    for f, words in (("late.csv", "5-5.02 s, outside the run"), ("ms_late.csv", "milliseconds")):
+        r = run_cli(["simulate", "--pulse", f, "--duration", "0.1", "--no-plots", "--out", "o"], tmp_path)
+        assert r.returncode == 2, r.stderr
+        line = error_line(r)
+        assert f in line and words in line and "nothing of it would be applied" in line
+        assert not lines(r, "warning:")  # no warning about a peak that is never applied
+        assert tree(tmp_path) == before
+
+
+@needs_proc
+def test_5_pulse_time_column_in_ms_is_warned(tmp_path):
+    t = np.arange(0.0, 101.0)  # a 100 ms half-sine written in ms
+    _pulse(tmp_path / "ms.csv", t, -5.0 * np.sin(np.pi * t / 100.0))
+    r = run_cli(["simulate", "--pulse", "ms.csv", *SHORT, "--out", "o"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    warned = lines(r, "warning:")
+    assert len(warned) == 1 and "milliseconds" in warned[0] and "ms.csv" in warned[0], r.stderr
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert any("milliseconds" in w for w in s["warnings"])
+
+
+@needs_proc
+def test_15_diverging_pulse_is_warned_before_and_absurd_values_refused(tmp_path):
+    (tmp_path / "huge.csv").write_text("time_s,ax_g,ay_g,az_g\n0,-500,0,0\n0.1,-500,0,0\n")
+    r = run_cli(["simulate", "--pulse", "huge.csv", "--duration", "0.1", "--no-plots", "--out", "hv"], tmp_path)
+    assert r.returncode == 3 and "diverged" in error_line(r)
+    peak = [ln for ln in lines(r, "warning:") if "validity range" in ln]
+    assert len(peak) == 1 and "500.0 g" in peak[0]
+    only_tool_lines(r)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["huge.csv"]
+    for v in ("1e30", "1e308", "-1e7"):
+        (tmp_path / "p.csv").write_text(f"time_s,ax,ay,az\n0,0,0,0\n# a comment\n0.01,{v},0,0\n0.1,{v},0,0\n")
+        before = tree(tmp_path)
+        r = run_cli(["simulate", "--pulse", "p.csv", "--duration", "0.1", "--no-plots", "--out", "hv"], tmp_path)
+        assert r.returncode == 2, r.stderr
+        assert "p.csv line 4" in error_line(r) and "beyond 1e+06 m/s²" in error_line(r)
+        assert "RuntimeWarning" not in r.stderr and not lines(r, "warning:")
+        assert tree(tmp_path) == before
+
+
+@needs_proc
+def test_17_18_pulse_problems_name_the_true_line_and_kind(tmp_path):
+    rows = ["time_s,ax,ay,az", "# comment", "0,0,0,0", "", "# c2", "0.01,1,0,0", "# c3", "", "0.02,1,0,0",
+            "#", "#", "", "0.03,1,0,0", "#", "", "0.04,nan,0,0"]
+    (tmp_path / "nan16.csv").write_text("\n".join(rows) + "\n")
+    (tmp_path / "word9.csv").write_text("\n".join(rows[:8] + ["0.02,abc,0,0"]) + "\n")
+    (tmp_path / "three13.csv").write_text("\n".join(rows[:12] + ["0.03,1,0"]) + "\n")
+    os.mkfifo(tmp_path / "fifo.csv")
+    os.mkfifo(tmp_path / "fifo.toml")
+    before = tree(tmp_path)
+    cases = [(["--pulse", "nan16.csv"], "nan16.csv line 16: non-finite"),
+             (["--pulse", "word9.csv"], "word9.csv line 9: non-numeric"),
+             (["--pulse", "three13.csv"], "three13.csv line 13: expected 4 values"),
+             (["--pulse", "/dev/zero"], "/dev/zero: not a regular file"),
+             (["--pulse", "fifo.csv"], "fifo.csv: not a regular file"),
+             (["--config", "fifo.toml"], "fifo.toml: not a regular file")]
+    for extra, words in cases:
+        r = run_cli(["simulate", *SHORT, "--out", "o", *extra], tmp_path, timeout=60)
+        assert r.returncode == 2, (extra, r.stderr)
+        assert words in error_line(r), (extra, r.stderr)
+        assert tree(tmp_path) == before
+    r = run_cli(["reproduce", "--quick", "--config", "fifo.toml", "--out", "X"], tmp_path, timeout=60)
+    assert r.returncode == 2 and "fifo.toml: not a regular file" in error_line(r)
+    assert tree(tmp_path) == before
+
+
+@needs_proc
+def test_huge_pulse_is_read_fast_and_within_its_limit(tmp_path):
+    """Decided: a pulse file is read whole (numpy's parser; at most PULSE_MAX_SAMPLES rows, each
+    |a| <= PULSE_MAX_ABS_M_S2) and the loop's lookup is O(log n): 2 million rows no longer cost
+    25 s and 1.1 GB for a 0.05 s run."""
+    from neckreflex.sim.loading import PULSE_MAX_SAMPLES, read_pulse_csv
+
+    n = 2_000_000
+    t = np.arange(n) * 1e-5
+    _pulse(tmp_path / "big.csv", t, 5.0 * np.sin(30.0 * t))
+    t0 = time.monotonic()
+    p = read_pulse_csv(tmp_path / "big.csv")
+    assert p.time_s.size == n and time.monotonic() - t0 < 15
+    t0 = time.monotonic()
+    for k in range(200):
+        p.field(k * 2.5e-4)
+    assert time.monotonic() - t0 < 0.5  # was ≈ 30 ms a call: a strided copy of every column
+    assert PULSE_MAX_SAMPLES >= 6_000_000  # a 60 s run sampled at 100 kHz
+
+
+# ------------------------------------------------------------------ 6, 17: tuning tables
+def _tuning_rows() -> list[str]:
+    from importlib import resources
+
+    text = resources.files("neckreflex.control").joinpath("data/tuning_patterns_left.csv").read_text()
+    return [ln for ln in text.splitlines() if ln.strip()]
+
+
+@needs_proc
+def test_6_17_absurd_tuning_tables_are_refused(tmp_path):
+    rows = _tuning_rows()
+    (tmp_path / "zero.csv").write_text("\n".join([rows[0]] + [r.split(",")[0] + ",0,0,0,0,0,0,0,0" for r in rows[1:]]) + "\n")
+    blank = [rows[0], ""] + rows[1:3] + ["", ""] + rows[3:]
+    parts = blank[10].split(",")
+    parts[3] = "abc"
+    blank[10] = ",".join(parts)  # file line 11
+    (tmp_path / "blank.csv").write_text("\n".join(blank) + "\n")
+    (tmp_path / "zero.toml").write_text('[controller]\ntuning_csv = "zero.csv"\n')
+    (tmp_path / "blank.toml").write_text('[controller]\ntuning_csv = "blank.csv"\n')
+    (tmp_path / "tiny.toml").write_text("[controller]\ntuning_normaliser = 1e-300\n")
+    (tmp_path / "vast.toml").write_text("[controller]\ntuning_normaliser = 1e300\n")
+    before = tree(tmp_path)
+    for cfg, words in (("zero.toml", "zero.csv: every value is 0"), ("blank.toml", "blank.csv line 11 ("),
+                       ("tiny.toml", "tuning_normaliser = 1e-300"), ("vast.toml", "tuning_normaliser = 1e+300")):
+        r = run_cli(["simulate", *SHORT, "--config", cfg, "--out", "o"], tmp_path)
+        assert r.returncode == 2, (cfg, r.stderr)
+        assert words in error_line(r), (cfg, r.stderr)
+        assert tree(tmp_path) == before
+
+
+# ------------------------------------------------------------------ 10: export targets
+@needs_proc
+def test_10_export_refuses_a_fifo_and_a_link(tmp_path):
+    os.mkfifo(tmp_path / "f.xml")
+    r = run_cli(["export", "--format", "mjcf", "f.xml"], tmp_path, timeout=60)
+    assert r.returncode == 2 and "f.xml: exists and is not a regular file" in error_line(r)
+    r = run_cli(["export", "--format", "mjcf", "e1.xml"], tmp_path, timeout=120)
+    assert r.returncode == 0, r.stderr
+    (tmp_path / "link.xml").symlink_to("e1.xml")  # decided: a link is never written through or replaced
+    before = tree(tmp_path)
+    r = run_cli(["export", "--format", "mjcf", "link.xml"], tmp_path, timeout=60)
+    assert r.returncode == 2 and "link.xml: is a symbolic link" in error_line(r)
+    assert tree(tmp_path) == before
+
+
+# ------------------------------------------------------------------ 12, 16, 17, 18: rate
+@needs_proc
+def test_12_16_17_18_rate_inputs_are_one_line_naming_option_or_file(tmp_path):
+    t = np.arange(201) / 1000.0
+    np.savetxt(tmp_path / "a.csv", np.column_stack([t, np.sin(20 * t)]), delimiter=",", header="time_s,v", comments="")
+    (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "a.csv").read_bytes())
+    (tmp_path / "bin.csv").write_bytes(bytes(range(256)) * 4)
+    (tmp_path / "line7.csv").write_text("time_s,v\n# c\n0,1\n\n# c\n0.001,2\n0.002,x\n")
+    os.mkfifo(tmp_path / "fifo.csv")
+    before = tree(tmp_path)
+    cases = [(["a.csv", "a.csv", "--start", "inf"], "--start inf: must be a finite number"),
+             (["a.csv", "a.csv", "--end", "-inf"], "--end -inf: must be a finite number"),
+             (["a.csv", "a.csv", "--start", "nan"], "--start nan: must be a finite number"),
+             (["bin.csv", "a.csv"], "bin.csv: not a UTF-8 text CSV file"),
+             (["line7.csv", "a.csv"], "line7.csv line 7: not a number"),
+             (["fifo.csv", "a.csv"], "fifo.csv: not a regular file")]
+    for args, words in cases:
+        r = run_cli(["rate", *args], tmp_path, timeout=60)
+        assert r.returncode == 2, (args, r.stderr)
+        assert words in error_line(r), (args, r.stderr)
+        assert tree(tmp_path) == before
+    r = run_cli(["rate", "bom.csv", "a.csv"], tmp_path)
+    assert r.returncode == 0 and "overall    1.000" in r.stdout, r.stderr

@@ -49,6 +49,14 @@ def _fail(msg: str) -> None:  # kept for callers of the old helper
     fail(msg)
 
 
+def _input_file(path: Path | None, what: str) -> None:
+    """Refuse (one line, exit 2) an input path that exists but is not a regular file: a FIFO
+    or a device would be read forever, and "not found" would be untrue."""
+    if path is not None and path.exists() and not path.is_file():
+        kind = "a folder" if path.is_dir() else "a FIFO, device or socket"
+        fail(f"{what} {path}: not a regular file ({kind}); give a file")
+
+
 @app.command(epilog=EXIT_CODES_HELP)
 @guarded
 def simulate(
@@ -75,6 +83,8 @@ def simulate(
     from neckreflex.experiments.runner import run_scenario, validate, write_run
     from neckreflex.experiments.scenario import Scenario, read_config_toml
 
+    _input_file(config, "config file")
+    _input_file(pulse, "pulse file")
     out_dir = prepare_out_dir(out, force=force, notify=note)
     scn_over, ctl_over = read_config_toml(config) if config else ({}, {})
     given = {"mode": mode, "direction_deg": direction, "duration_s": duration, "posture": posture,
@@ -84,21 +94,42 @@ def simulate(
     if a_min is not None:  # the command line wins over a config file's [controller] a_min
         merged["controller"].pop("a_min", None)
     scn = Scenario.from_dict(merged)
-    validate(scn)
+    loading, _ = validate(scn)
+    early = _loading_checks(loading, scn)  # before the first step: a diverging run still gets them
+    for w in early:
+        warn(w)
     route_mujoco_warnings()
     res = run_scenario(scn)
+    res.warnings[:0] = [w for w in early if w not in res.warnings]  # summary.json lists them too
     extra = {}
     if scn.posture == "upright" and scn.pulse_file is None:
         extra["upright"] = _upright_verdict(res, out_dir)
     write_run(res, out_dir, plots=plots, animate=animate, force=force, extra=extra)
     for w in res.warnings:
-        warn(w)
+        if w not in early:
+            warn(w)
     m = res.metrics
     typer.echo(
         f"{scn.mode} loading {scn.direction_deg:g}° ({scn.posture}): peak head CG displacement "
         f"{m['peak_resultant_displacement_mm']:.1f} mm at {m['peak_time_ms']:.0f} ms; "
         f"real-time factor {res.result.real_time_factor:.1f}; wrote {out}"
     )
+
+
+def _loading_checks(loading, scn) -> list[str]:
+    """Warnings about the loading known before simulating (validity range; a pulse that reaches
+    far past the run, as a time column in ms does); a pulse none of which falls inside the run
+    is refused (exit 2)."""
+    from neckreflex.experiments.runner import loading_warnings
+    from neckreflex.sim.loading import TorsoPulse, pulse_run_problems
+
+    out = []
+    if isinstance(loading, TorsoPulse):
+        error, span = pulse_run_problems(loading, scn.duration_s)
+        if error:
+            fail(error)
+        out += span
+    return out + loading_warnings(loading)
 
 
 def _upright_verdict(res, out_dir: Path) -> dict:
@@ -155,6 +186,7 @@ def reproduce(
     if upright_duration is not None:
         plan = replace(plan, upright_duration_s=upright_duration)
     if config:
+        _input_file(config, "config file")
         scn_over, ctl_over = read_config_toml(config)
         plant_over = scn_over.pop("plant", {})
         if scn_over:

@@ -150,6 +150,11 @@ def rate(
     from neckreflex.analysis.rating import iso18571, read_curve_csv, rmse
     from neckreflex.experiments.output import check_json_file, write_json_file
 
+    import math
+
+    for name, v in (("--start", start), ("--end", end), ("--cfc", cfc)):
+        if v is not None and not math.isfinite(v):
+            _fail(f"{name} {v}: must be a finite number" + (" of seconds" if name != "--cfc" else " of Hz"))
     if json_out is not None:
         try:
             check_json_file(json_out, force=force)

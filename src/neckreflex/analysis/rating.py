@@ -93,9 +93,17 @@ def read_curve_csv(path, column: str | None = None, time_column: str = "time_s")
 
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"{path}: not found")
-    with path.open(newline="") as fh:
-        rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+        raise ValueError(f"{path}: " + ("not a regular file (a folder, FIFO or device); give a CSV file"
+                                        if path.exists() else "not found"))
+    try:  # utf-8-sig: a byte-order mark (spreadsheet export) is accepted, as for pulse files
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            reader = csv.reader(fh)
+            numbered = [(reader.line_num, r) for r in reader if r and not r[0].lstrip().startswith("#")]
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a UTF-8 text CSV file (binary?)") from None
+    except csv.Error as exc:
+        raise ValueError(f"{path}: not a CSV file ({exc})") from None
+    rows = [r for _, r in numbered]
     if len(rows) < 3:
         raise ValueError(f"{path}: need a header and at least 2 rows")
     header = [h.strip() for h in rows[0]]
@@ -110,7 +118,7 @@ def read_curve_csv(path, column: str | None = None, time_column: str = "time_s")
         raise ValueError(f"{path}: no column {column!r} (columns: {', '.join(header)})")
     it, iy = header.index(time_column), header.index(column)
     t, y = [], []
-    for lineno, r in enumerate(rows[1:], start=2):
+    for lineno, r in numbered[1:]:  # the file's line numbers (comment lines counted)
         try:
             t.append(float(r[it]))
             y.append(float(r[iy]))

@@ -75,7 +75,9 @@ def read_tuning_csv(text: str, source: str) -> np.ndarray:
     The grid nodes are -180, -135, ..., 180 deg (node 0 == node 8). Any malformed content raises
     ``ValueError`` naming ``source``, the line/column and the problem.
     """
-    rows = [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]
+    reader = csv.reader(text.splitlines())
+    numbered = [(reader.line_num, r) for r in reader if any(c.strip() for c in r)]  # blank lines skipped
+    rows = [r for _, r in numbered]
     if not rows:
         raise ValueError(f"{source}: empty tuning table (expected header 'muscle,0,45,...')")
     header = [c.strip() for c in rows[0]]
@@ -90,7 +92,7 @@ def read_tuning_csv(text: str, source: str) -> np.ndarray:
         raise ValueError(f"{source} line 1: missing direction column(s) {missing}")
     out = np.full((len(GROUPS), 9), np.nan)
     seen: dict[str, int] = {}
-    for lineno, r in enumerate(rows[1:], start=2):
+    for lineno, r in numbered[1:]:  # line numbers of the file, blank lines counted
         cells = [c.strip() for c in r]
         if len(cells) != len(header):
             raise ValueError(
@@ -122,8 +124,17 @@ def read_tuning_csv(text: str, source: str) -> np.ndarray:
     missing_g = [g for g in GROUPS if g not in seen]
     if missing_g:
         raise ValueError(f"{source}: missing muscle group row(s) {missing_g}")
+    if not np.any(out[:, 1:] > 0.0):
+        raise ValueError(f"{source}: every value is 0: no muscle would ever be recruited, not even the "
+                         "resting tone (a_min x w); give the EMG levels (fractions of MVC)")
     out[:, 0] = out[:, 8]
     return out
+
+
+#: the largest tuning weight w = pattern / tuning_normaliser must lie in this range: the reference
+#: maps the table maximum to w = 1 (0.886 / 0.886); outside it the weights are absurd (every
+#: excitation saturated, or none above zero)
+WEIGHT_RANGE = (1e-3, 1e3)
 
 
 class TuningTable:
@@ -158,6 +169,12 @@ class TuningTable:
         normaliser = float(normaliser)
         if not (math.isfinite(normaliser) and normaliser > 0):
             raise ValueError(f"normaliser must be a finite number > 0, got {normaliser}")
+        w_max = float(p.max()) / normaliser
+        if p.max() > 0 and not (math.isfinite(w_max) and WEIGHT_RANGE[0] <= w_max <= WEIGHT_RANGE[1]):
+            raise ValueError(
+                f"tuning_normaliser = {normaliser:g} makes the largest tuning weight {w_max:.3g} (the table's "
+                f"maximum {p.max():g} / {normaliser:g}); allowed: a largest weight in "
+                f"[{WEIGHT_RANGE[0]:g}, {WEIGHT_RANGE[1]:g}] (the reference maps its maximum to 1)")
         self.patterns_left = p
         self.normaliser = normaliser
         self.origin = origin

@@ -130,9 +130,13 @@ def write_mjcf(path, *, dt: float = 5e-4, overwrite: bool = True, options=None) 
     path = Path(path)
     if path.suffix.lower() != ".xml":
         raise ValueError(f"{path}: the MJCF file name must end in .xml")
+    if path.is_symlink():  # never written through, never replaced by a file: as --out and --json
+        raise ValueError(f"{path}: is a symbolic link; give the real file's path")
     if path.exists():
         if path.is_dir():
             raise ValueError(f"{path} is a folder")
+        if not path.is_file():  # a FIFO would block the marker check forever, a device is no file
+            raise ValueError(f"{path}: exists and is not a regular file (a FIFO, device or socket); give a file name")
         if not written_by_us(path):
             raise ValueError(f"{path} exists and was not written by neckreflex export; "
                              f"refusing to overwrite it (choose another name or remove it)")

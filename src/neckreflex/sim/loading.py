@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -96,7 +97,7 @@ class TorsoPulse:
     source: str = ""
 
     def __post_init__(self) -> None:
-        t = np.asarray(self.time_s, dtype=float)
+        t = np.ascontiguousarray(self.time_s, dtype=float)
         a = np.asarray(self.accel, dtype=float)
         if t.ndim != 1 or t.size < 2:
             raise ValueError(f"pulse {self.source}: need at least 2 samples, got {t.size}")
@@ -112,6 +113,8 @@ class TorsoPulse:
             )
         object.__setattr__(self, "time_s", t)
         object.__setattr__(self, "accel", a)
+        # contiguous columns: np.interp copies a strided column on every call (O(samples) a step)
+        object.__setattr__(self, "_columns", tuple(np.ascontiguousarray(a[:, k]) for k in range(3)))
 
     constant = False
 
@@ -142,7 +145,7 @@ class TorsoPulse:
         if t < ts[0] or t > ts[-1]:
             a = np.zeros(3)
         else:
-            a = np.array([np.interp(t, ts, self.accel[:, k]) for k in range(3)])
+            a = np.array([np.interp(t, ts, c) for c in self._columns])
         return np.asarray(self.gravity, dtype=float) - a
 
     @property
@@ -163,50 +166,161 @@ class TorsoPulse:
 
 
 _PULSE_COLUMNS = ("time_s", "ax", "ay", "az")
+#: the largest acceleration a pulse file may hold, m/s² (≈ 100,000 g): far beyond any physical
+#: T1 pulse (the validity range is 2 g), and small enough that the arithmetic cannot overflow
+PULSE_MAX_ABS_M_S2 = 1.0e6
+#: the most samples a pulse file may hold (a file is read whole, in chunks: 2 million rows take
+#: ≈ 3 s and ≈ 100 MB); a 60 s run sampled at 100 kHz needs 6 million
+PULSE_MAX_SAMPLES = 10_000_000
+_CHUNK = 1 << 16
 
 
 def read_pulse_csv(path: str | Path, *, gravity=(0.0, 0.0, G)) -> TorsoPulse:
     """Read a pulse CSV: header ``time_s,ax,ay,az`` (m/s², J211), or ``ax_g,ay_g,az_g`` in g.
 
-    Any malformed line raises ``ValueError`` naming the file, line and problem.
+    Lines starting with ``#`` and blank lines are skipped; any malformed line raises
+    ``ValueError`` naming the file, its line number in the file and the problem. At most
+    :data:`PULSE_MAX_SAMPLES` samples, each |value| at most :data:`PULSE_MAX_ABS_M_S2` m/s².
     """
     path = Path(path)
     if not path.is_file():
+        if path.exists():  # a FIFO or a device would be read forever; a folder is no CSV
+            raise ValueError(f"pulse file {path}: not a regular file ("
+                             + ("a folder" if path.is_dir() else "a FIFO, device or socket") + "); give a CSV file")
         raise ValueError(f"pulse file {path}: not found")
+    fast = _read_pulse_fast(path)
+    if fast is not None:
+        arr, scale = fast
+        return TorsoPulse(arr[:, 0], arr[:, 1:] * scale, gravity=tuple(gravity), source=str(path))
+    header = None  # the exact, line-by-line reading: it names the line of any problem
+    scale = 1.0
+    chunks: list[np.ndarray] = []
+    rows: list[list[str]] = []
+    linenos: list[int] = []
+    n = 0
+
+    def flush():
+        nonlocal n
+        if not rows:
+            return
+        try:
+            arr = np.array(rows, dtype=float)
+        except ValueError:
+            for ln, r in zip(linenos, rows):
+                try:
+                    [float(x) for x in r]
+                except ValueError:
+                    raise ValueError(f"pulse file {path} line {ln}: non-numeric value in {r}") from None
+            raise  # pragma: no cover - numpy refused what float() accepts
+        bad = ~np.all(np.isfinite(arr), axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"pulse file {path} line {linenos[i]}: non-finite value in {rows[i]}")
+        big = np.any(np.abs(arr[:, 1:]) * scale > PULSE_MAX_ABS_M_S2, axis=1)
+        if big.any():
+            i = int(np.argmax(big))
+            raise ValueError(f"pulse file {path} line {linenos[i]}: acceleration beyond {PULSE_MAX_ABS_M_S2:g} m/s² "
+                             f"(≈ {PULSE_MAX_ABS_M_S2 / G:,.0f} g) in {rows[i]}; no physical T1 pulse comes near it "
+                             "(the model's validity range is 2 g)")
+        chunks.append(arr)
+        n += len(rows)
+        rows.clear()
+        linenos.clear()
+
     try:  # utf-8-sig: a byte-order mark (spreadsheet export) is accepted
         with path.open(newline="", encoding="utf-8-sig") as fh:
-            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+            reader = csv.reader(fh)
+            for r in reader:
+                if not r or not "".join(r).strip() or r[0].lstrip().startswith("#"):
+                    continue
+                if header is None:
+                    header = [h.strip() for h in r]
+                    if len(header) != 4:
+                        raise ValueError(f"pulse file {path}: the header must have exactly 4 columns "
+                                         f"('time_s,ax,ay,az' or 'time_s,ax_g,ay_g,az_g'), got {','.join(header)!r}")
+                    if header == ["time_s", "ax_g", "ay_g", "az_g"]:
+                        scale = G
+                    elif header != list(_PULSE_COLUMNS):
+                        raise ValueError(
+                            f"pulse file {path}: header must be 'time_s,ax,ay,az' (m/s^2) or "
+                            f"'time_s,ax_g,ay_g,az_g' (g), got {','.join(header)!r}")
+                    continue
+                if len(r) != 4:
+                    raise ValueError(f"pulse file {path} line {reader.line_num}: expected 4 values, got {len(r)}")
+                rows.append(r)
+                linenos.append(reader.line_num)
+                if len(rows) >= _CHUNK:
+                    flush()
+                    if n > PULSE_MAX_SAMPLES:
+                        raise ValueError(f"pulse file {path}: more than {PULSE_MAX_SAMPLES:,} samples; "
+                                         "resample it or cut it to the span the run needs")
+            flush()
     except UnicodeDecodeError:
         raise ValueError(f"pulse file {path}: not a UTF-8 text CSV file (binary?)") from None
     except csv.Error as exc:
         raise ValueError(f"pulse file {path}: not a CSV file ({exc})") from None
-    if not rows:
+    if header is None:
         raise ValueError(f"pulse file {path}: empty")
-    header = [h.strip() for h in rows[0]]
-    scale = 1.0
-    cols = list(_PULSE_COLUMNS)
-    if len(header) != 4:
-        raise ValueError(f"pulse file {path}: the header must have exactly 4 columns "
-                         f"('time_s,ax,ay,az' or 'time_s,ax_g,ay_g,az_g'), got {','.join(header)!r}")
-    if header[:4] == ["time_s", "ax_g", "ay_g", "az_g"]:
-        scale = G
-    elif header[:4] != cols:
-        raise ValueError(
-            f"pulse file {path}: header must be 'time_s,ax,ay,az' (m/s^2) or "
-            f"'time_s,ax_g,ay_g,az_g' (g), got {','.join(header)!r}"
-        )
-    data = []
-    for lineno, r in enumerate(rows[1:], start=2):
-        if len(r) != 4:
-            raise ValueError(f"pulse file {path} line {lineno}: expected 4 values, got {len(r)}")
-        try:
-            vals = [float(x) for x in r[:4]]
-        except ValueError:
-            raise ValueError(f"pulse file {path} line {lineno}: non-numeric value in {r[:4]}")
-        if not all(math.isfinite(v) for v in vals):
-            raise ValueError(f"pulse file {path} line {lineno}: non-finite value in {r[:4]}")
-        data.append(vals)
-    if len(data) < 2:
-        raise ValueError(f"pulse file {path}: need at least 2 samples, got {len(data)}")
-    arr = np.array(data)
+    if n > PULSE_MAX_SAMPLES:
+        raise ValueError(f"pulse file {path}: more than {PULSE_MAX_SAMPLES:,} samples; "
+                         "resample it or cut it to the span the run needs")
+    if n < 2:
+        raise ValueError(f"pulse file {path}: need at least 2 samples, got {n}")
+    arr = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
     return TorsoPulse(arr[:, 0], arr[:, 1:] * scale, gravity=tuple(gravity), source=str(path))
+
+
+def _read_pulse_fast(path: Path):
+    """(samples, scale) of a well-formed pulse file read by numpy's C parser, or None whenever
+    anything is unusual (then the line-by-line reader reads it and names the problem's line)."""
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            header_line = 0
+            for header_line, line in enumerate(fh, start=1):
+                if line.strip() and not line.lstrip().startswith("#"):
+                    break
+            else:
+                return None
+            header = [h.strip() for h in line.split(",")]
+            if header == ["time_s", "ax_g", "ay_g", "az_g"]:
+                scale = G
+            elif header == list(_PULSE_COLUMNS):
+                scale = 1.0
+            else:
+                return None
+            fh.seek(0)
+            with warnings.catch_warnings():  # (numpy's note on blank lines and max_rows)
+                warnings.simplefilter("ignore", UserWarning)
+                arr = np.loadtxt(fh, delimiter=",", comments="#", skiprows=header_line, ndmin=2,
+                                 dtype=float, encoding=None, max_rows=PULSE_MAX_SAMPLES + 1)
+    except (ValueError, UnicodeDecodeError, OSError, csv.Error, IndexError):
+        return None
+    if arr.ndim != 2 or arr.shape[1] != 4 or not (2 <= arr.shape[0] <= PULSE_MAX_SAMPLES) \
+            or not np.all(np.isfinite(arr)) or np.any(np.abs(arr[:, 1:]) * scale > PULSE_MAX_ABS_M_S2):
+        return None
+    return arr, scale
+
+
+def pulse_run_problems(pulse: TorsoPulse, duration_s: float) -> tuple[str | None, list[str]]:
+    """(error, warnings) for a pulse against the run's ``duration_s`` (onset at t = 0).
+
+    error: none of the pulse's non-zero acceleration falls inside the run (e.g. a spike at 5 s
+    in a 0.1 s run, or a record entirely before t = 0): nothing of it would be applied.
+    warning: the pulse's non-zero part reaches more than 10 times past the run's end, as a
+    time column in milliseconds read as seconds does (0-100 "s" for a 100 ms pulse)."""
+    t, a = pulse.time_s, pulse.accel
+    nz = np.flatnonzero(np.any(a != 0.0, axis=1))
+    if nz.size == 0:
+        return None, []
+    lo = float(t[max(int(nz[0]) - 1, 0)])  # linear interpolation: non-zero from the sample before
+    hi = float(t[min(int(nz[-1]) + 1, t.size - 1)])
+    src = pulse.source
+    ms = "; is its time column in milliseconds? time_s must be in seconds" if hi > 10.0 * duration_s else ""
+    if lo >= duration_s or hi <= 0.0:
+        return (f"pulse file {src}: its non-zero acceleration lies at {lo:g}-{hi:g} s, outside the run "
+                f"(0-{duration_s:g} s; onset at t = 0), so nothing of it would be applied{ms or '; shift its time column or set --duration'}"), []
+    if ms:
+        share = 100.0 * max(0.0, min(duration_s, hi) - max(lo, 0.0)) / (hi - lo)
+        return None, [f"pulse file {src}: its non-zero acceleration spans {lo:g}-{hi:g} s but the run lasts "
+                      f"{duration_s:g} s (only {share:.2g} % of it is applied){ms}"]
+    return None, []
