@@ -136,6 +136,11 @@ def test_2_hidden_siblings_are_removed_only_when_proven_neckreflexs_own(tmp_path
     # neckreflex's own and clean: removed, with a whole sentence
     _stale(tmp_path / ".keep.old-x2", "old", pid, {"summary.json": "{}", "figures/a.png": "x"})
     _stale(tmp_path / ".keep.t3", "tmp", pid, {"runs/a/kinematics.csv": "1"})
+    # bad input: exit 2 and nothing touched, not even neckreflex's own stale folders
+    before = tree(tmp_path)
+    r = run_cli(["simulate", *SHORT, "--dt", "0.0003", "--out", "keep"], tmp_path)
+    assert r.returncode == 2 and "dt_s" in error_line(r) and not lines(r, "note:")
+    assert tree(tmp_path) == before
     r = run_cli(["simulate", *SHORT, "--out", "keep"], tmp_path)
     assert r.returncode == 0, r.stderr
     notes = lines(r, "note:")
@@ -318,6 +323,25 @@ def test_14_interrupted_sweep_is_one_error_line(tmp_path):
     while tagged_processes(tag) and time.monotonic() - t0 < 10:
         time.sleep(0.1)
     assert not tagged_processes(tag)
+
+
+def test_14_dask_log_lines_are_one_warning_line_in_client_and_workers(tmp_path):
+    code = ("import logging\n"
+            "from neckreflex.cli_errors import route_dask_logs\n"
+            "route_dask_logs()\n"
+            "from neckreflex.studies.sweep import close_client, open_client\n"
+            "c = open_client(1)\n"
+            "try:\n"
+            "    logging.getLogger('distributed.diskutils').error('in the client')\n"
+            "    c.run(lambda: logging.getLogger('distributed.diskutils').error('in a worker'))\n"
+            "finally:\n"
+            "    close_client(c)\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=_env("dasklog"), capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for where in ("in the client", "in a worker"):
+        assert f"warning: Dask distributed.diskutils (ERROR): {where}" in r.stderr.splitlines(), r.stderr
+    assert " - ERROR - " not in r.stderr
 
 
 # ------------------------------------------------------------------ 7, 8, 11: checked before writing, capped

@@ -22,7 +22,7 @@ app = typer.Typer(
 )
 
 OUT_HELP = ("Output folder. Replaced only if neckreflex wrote it (it holds .neckreflex-run.json) "
-            "and it holds no other file; any other non-empty folder, the working directory or a "
+            "and it holds nothing else (no other file, folder or link); any other non-empty folder, the working directory or a "
             "folder above it is refused unless --force; a home folder or filesystem root never.")
 FORCE_HELP = "Replace --out even if it is a non-empty folder neckreflex did not write (never a home folder or root)."
 
@@ -79,13 +79,13 @@ def simulate(
     Every input (options, config file, pulse CSV, tuning table, output folder) is checked
     before the first simulation step; a bad one is reported in one line (exit code 2).
     """
-    from neckreflex.experiments.output import prepare_out_dir
+    from neckreflex.experiments.output import check_out_dir, prepare_out_dir
     from neckreflex.experiments.runner import run_scenario, validate, write_run
     from neckreflex.experiments.scenario import Scenario, read_config_toml
 
     _input_file(config, "config file")
     _input_file(pulse, "pulse file")
-    out_dir = prepare_out_dir(out, force=force, notify=note)
+    out_dir = check_out_dir(out, force=force)  # refused before anything; stale temporaries later
     scn_over, ctl_over = read_config_toml(config) if config else ({}, {})
     given = {"mode": mode, "direction_deg": direction, "duration_s": duration, "posture": posture,
              "dt_s": dt, "a_min": a_min, "pulse_file": str(pulse) if pulse else None, "preset": preset}
@@ -96,6 +96,7 @@ def simulate(
     scn = Scenario.from_dict(merged)
     loading, _ = validate(scn)
     early = _loading_checks(loading, scn)  # before the first step: a diverging run still gets them
+    out_dir = prepare_out_dir(out, force=force, notify=note)  # input good: now remove stale temporaries
     for w in early:
         warn(w)
     route_mujoco_warnings()
@@ -169,11 +170,11 @@ def reproduce(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from neckreflex.experiments.output import prepare_out_dir
+    from neckreflex.experiments.output import check_out_dir, prepare_out_dir
     from neckreflex.experiments.scenario import read_config_toml
     from neckreflex.experiments.study import StudyPlan, effective_workers, run_study
 
-    out_dir = prepare_out_dir(out, force=force, notify=note)
+    out_dir = check_out_dir(out, force=force)  # refused before anything; stale temporaries later
     plan = StudyPlan.quick() if quick else StudyPlan()
     if directions is not None:
         try:
@@ -197,6 +198,7 @@ def reproduce(
         plan = replace(plan, controller=tuple(sorted(ctl_over.items())), plant=tuple(sorted(plant_over.items())))
     plan = replace(plan, preset=preset)
     n = len(plan.scenarios())
+    out_dir = prepare_out_dir(out, force=force, notify=note)
     n_workers, why = effective_workers(workers or None, n)
     if why:
         note(why)
