@@ -94,7 +94,8 @@ def simulate(
     if a_min is not None:  # the command line wins over a config file's [controller] a_min
         merged["controller"].pop("a_min", None)
     scn = Scenario.from_dict(merged)
-    loading, _ = validate(scn)
+    loading, cfg = validate(scn)
+    _check_tuning(cfg)
     early = _loading_checks(loading, scn)  # before the first step: a diverging run still gets them
     out_dir = prepare_out_dir(out, force=force, notify=note)  # input good: now remove stale temporaries
     for w in early:
@@ -115,6 +116,16 @@ def simulate(
         f"{m['peak_resultant_displacement_mm']:.1f} mm at {m['peak_time_ms']:.0f} ms; "
         f"real-time factor {res.result.real_time_factor:.1f}; wrote {out}"
     )
+
+
+def _check_tuning(cfg) -> None:
+    """Refuse (exit 2) a tuning_normaliser that makes the weights absurd for the run's table."""
+    from neckreflex.control.tuning import TuningTable
+
+    try:
+        TuningTable.load(cfg.tuning_csv, cfg.tuning_normaliser).check_weights()
+    except ValueError as exc:
+        fail(f"controller: {exc}")
 
 
 def _loading_checks(loading, scn) -> list[str]:
@@ -196,6 +207,10 @@ def reproduce(
             raise ValueError(f"config file {config}: [controller] a_min: the study sets a_min by posture "
                              "(0.03 lying, 0.05 upright, SPEC 3.3); remove it, or use simulate for one run")
         plan = replace(plan, controller=tuple(sorted(ctl_over.items())), plant=tuple(sorted(plant_over.items())))
+        from neckreflex.control import ControllerConfig
+        from neckreflex.presets import load as load_preset
+
+        _check_tuning(ControllerConfig.from_dict({**load_preset(preset)["controller"], **ctl_over}))
     plan = replace(plan, preset=preset)
     n = len(plan.scenarios())
     out_dir = prepare_out_dir(out, force=force, notify=note)

@@ -169,12 +169,6 @@ class TuningTable:
         normaliser = float(normaliser)
         if not (math.isfinite(normaliser) and normaliser > 0):
             raise ValueError(f"normaliser must be a finite number > 0, got {normaliser}")
-        w_max = float(p.max()) / normaliser
-        if p.max() > 0 and not (math.isfinite(w_max) and WEIGHT_RANGE[0] <= w_max <= WEIGHT_RANGE[1]):
-            raise ValueError(
-                f"tuning_normaliser = {normaliser:g} makes the largest tuning weight {w_max:.3g} (the table's "
-                f"maximum {p.max():g} / {normaliser:g}); allowed: a largest weight in "
-                f"[{WEIGHT_RANGE[0]:g}, {WEIGHT_RANGE[1]:g}] (the reference maps its maximum to 1)")
         self.patterns_left = p
         self.normaliser = normaliser
         self.origin = origin
@@ -201,6 +195,18 @@ class TuningTable:
     @classmethod
     def default(cls) -> "TuningTable":
         return cls.load(None)
+
+    def check_weights(self) -> None:
+        """Raise ``ValueError`` (naming ``tuning_normaliser``) when the largest weight is outside
+        :data:`WEIGHT_RANGE`: what the command line refuses as absurd input (library use may
+        build such tables on purpose, e.g. to switch the synergy off)."""
+        p_max = float(self.patterns_left.max())
+        w_max = p_max / self.normaliser
+        if p_max > 0 and not (math.isfinite(w_max) and WEIGHT_RANGE[0] <= w_max <= WEIGHT_RANGE[1]):
+            raise ValueError(
+                f"tuning_normaliser = {self.normaliser:g} makes the largest tuning weight {w_max:.3g} (the "
+                f"table's maximum {p_max:g} / {self.normaliser:g}); allowed: a largest weight in "
+                f"[{WEIGHT_RANGE[0]:g}, {WEIGHT_RANGE[1]:g}] (the reference maps its maximum to 1)")
 
     # -- lookup --------------------------------------------------------------------------------
     @property
