@@ -332,6 +332,7 @@ def test_14_dask_log_lines_are_one_warning_line_in_client_and_workers(tmp_path):
             "try:\n"
             "    logging.getLogger('distributed.diskutils').error('in the client')\n"
             "    c.run(lambda: logging.getLogger('distributed.diskutils').error('in a worker'))\n"
+            "    c.run(lambda: logging.getLogger('distributed.worker').error('heartbeat', exc_info=OSError('gone')))\n"
             "finally:\n"
             "    close_client(c)\n")
     r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=_env("dasklog"), capture_output=True,
@@ -339,7 +340,9 @@ def test_14_dask_log_lines_are_one_warning_line_in_client_and_workers(tmp_path):
     assert r.returncode == 0, r.stderr
     for where in ("in the client", "in a worker"):
         assert f"warning: Dask distributed.diskutils (ERROR): {where}" in r.stderr.splitlines(), r.stderr
-    assert " - ERROR - " not in r.stderr
+    assert "warning: Dask distributed.worker (ERROR): heartbeat (OSError: gone)" in r.stderr.splitlines(), r.stderr
+    assert " - ERROR - " not in r.stderr and "Traceback" not in r.stderr
+    assert all(ln.startswith("warning: Dask") for ln in r.stderr.splitlines() if ln.strip()), r.stderr
 
 
 # ------------------------------------------------------------------ 7, 8, 11: checked before writing, capped

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ctypes.util
 import functools
+import logging
 import os
 import signal
 import sys
@@ -173,19 +174,37 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):  #
     warn(f"{_warning_origin(str(filename))}: {getattr(category, '__name__', 'Warning')}: {message}")
 
 
-#: what the Dask loggers (in this process and in the embedded cluster's workers, which inherit
-#: the environment) print: the tool's one-line form instead of Dask's timestamped lines
-DASK_LOG_FORMAT = "warning: Dask %(name)s (%(levelname)s): %(message)s"
+class OneLineLogFormatter(logging.Formatter):
+    """A log record as one ``warning: Dask <logger> (<LEVEL>): <message>`` line: an exception
+    is named on the same line, its traceback is not printed."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        msg = record.getMessage()
+        exc = record.exc_info[1] if record.exc_info else None
+        if exc is not None:
+            msg += f" ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})"
+        return "warning: " + _one_line(f"Dask {record.name} ({record.levelname}): {msg}")
+
+
+#: Dask's logging, in this process and in the embedded cluster's workers (which inherit the
+#: environment): distributed's own levels, every line through :class:`OneLineLogFormatter`
+DASK_LOGGING = {
+    "version": 1, "disable_existing_loggers": False,
+    "formatters": {"one_line": {"()": "neckreflex.cli_errors.OneLineLogFormatter"}},
+    "handlers": {"stderr": {"class": "logging.StreamHandler", "formatter": "one_line", "stream": "ext://sys.stderr"}},
+    "loggers": {"distributed": {"level": "INFO", "handlers": ["stderr"], "propagate": False},
+                "distributed.client": {"level": "WARNING"}, "bokeh": {"level": "ERROR"},
+                "tornado": {"level": "CRITICAL"}, "tornado.application": {"level": "ERROR"}},
+}
 
 
 def route_dask_logs() -> None:
-    """Dask's log lines as ``warning: Dask …`` lines. Call before anything imports distributed."""
-    os.environ.setdefault("DASK_DISTRIBUTED__ADMIN__LOG_FORMAT", DASK_LOG_FORMAT)
+    """Dask's log lines as one ``warning: Dask …`` line each (tracebacks folded into the line).
+    Call before anything imports distributed (a user's own ``DASK_LOGGING`` is kept)."""
+    os.environ.setdefault("DASK_LOGGING", repr(DASK_LOGGING))
     if "distributed" in sys.modules:  # already configured: give its handlers the same form
-        import logging
-
         for h in logging.getLogger("distributed").handlers:
-            h.setFormatter(logging.Formatter(DASK_LOG_FORMAT))
+            h.setFormatter(OneLineLogFormatter())
 
 
 def guarded(func):

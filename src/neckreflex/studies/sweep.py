@@ -322,13 +322,25 @@ def open_client(workers: int = 2, scheduler: str | None = None, *, connect_timeo
     # Dask's statistical profiler samples the worker's stack every 10 ms from another thread;
     # for these CPU-bound, GIL-holding runs that cost ~5-10 % of the throughput (measured in
     # benchmarks/bench_sweep.py), and nobody reads its profiles here.
+    from distributed.deploy.spec import SpecCluster
+
     scratch = _new_scratch_dir()
+    before = set(SpecCluster._instances)
     try:
         with dask.config.set({**WORKER_CONFIG, "temporary-directory": str(scratch)}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                    silence_logs=logging.ERROR, env=dict(WORKER_ENV), local_directory=str(scratch))
         client = Client(cluster)
     except BaseException:
+        # interrupted (or failed) while the cluster started: close the half-started cluster now,
+        # quietly, so that Dask's exit hook does not print a traceback about it later
+        for c in set(SpecCluster._instances) - before:
+            try:
+                c.close(timeout=5)
+            except BaseException:  # noqa: BLE001 - its workers are stopped with this process anyway
+                pass
+            c.shutdown_on_close = False
+            SpecCluster._instances.discard(c)
         shutil.rmtree(scratch, ignore_errors=True)
         raise
     client._neckreflex_scratch = scratch
