@@ -22,7 +22,7 @@ app = typer.Typer(
 )
 
 OUT_HELP = ("Output folder. Replaced only if neckreflex wrote it (it holds .neckreflex-run.json) "
-            "and it holds no other file; any other non-empty folder, the working directory or a "
+            "and it holds nothing else (no other file, folder or link); any other non-empty folder, the working directory or a "
             "folder above it is refused unless --force; a home folder or filesystem root never.")
 FORCE_HELP = "Replace --out even if it is a non-empty folder neckreflex did not write (never a home folder or root)."
 
@@ -49,6 +49,14 @@ def _fail(msg: str) -> None:  # kept for callers of the old helper
     fail(msg)
 
 
+def _input_file(path: Path | None, what: str) -> None:
+    """Refuse (one line, exit 2) an input path that exists but is not a regular file: a FIFO
+    or a device would be read forever, and "not found" would be untrue."""
+    if path is not None and path.exists() and not path.is_file():
+        kind = "a folder" if path.is_dir() else "a FIFO, device or socket"
+        fail(f"{what} {path}: not a regular file ({kind}); give a file")
+
+
 @app.command(epilog=EXIT_CODES_HELP)
 @guarded
 def simulate(
@@ -71,11 +79,13 @@ def simulate(
     Every input (options, config file, pulse CSV, tuning table, output folder) is checked
     before the first simulation step; a bad one is reported in one line (exit code 2).
     """
-    from neckreflex.experiments.output import prepare_out_dir
+    from neckreflex.experiments.output import check_out_dir, prepare_out_dir
     from neckreflex.experiments.runner import run_scenario, validate, write_run
     from neckreflex.experiments.scenario import Scenario, read_config_toml
 
-    out_dir = prepare_out_dir(out, force=force, notify=note)
+    _input_file(config, "config file")
+    _input_file(pulse, "pulse file")
+    out_dir = check_out_dir(out, force=force)  # refused before anything; stale temporaries later
     scn_over, ctl_over = read_config_toml(config) if config else ({}, {})
     given = {"mode": mode, "direction_deg": direction, "duration_s": duration, "posture": posture,
              "dt_s": dt, "a_min": a_min, "pulse_file": str(pulse) if pulse else None, "preset": preset}
@@ -84,15 +94,22 @@ def simulate(
     if a_min is not None:  # the command line wins over a config file's [controller] a_min
         merged["controller"].pop("a_min", None)
     scn = Scenario.from_dict(merged)
-    validate(scn)
+    loading, cfg = validate(scn)
+    _check_tuning(cfg)
+    early = _loading_checks(loading, scn)  # before the first step: a diverging run still gets them
+    out_dir = prepare_out_dir(out, force=force, notify=note)  # input good: now remove stale temporaries
+    for w in early:
+        warn(w)
     route_mujoco_warnings()
     res = run_scenario(scn)
+    res.warnings[:0] = [w for w in early if w not in res.warnings]  # summary.json lists them too
     extra = {}
     if scn.posture == "upright":  # with or without a pulse: settled by the end? (SPEC 4.2)
         extra["upright"] = _upright_verdict(res, out_dir)
     write_run(res, out_dir, plots=plots, animate=animate, force=force, extra=extra)
     for w in res.warnings:
-        warn(w)
+        if w not in early:
+            warn(w)
     m = res.metrics
     typer.echo(
         f"{scn.mode} loading {scn.direction_deg:g}° ({scn.posture}): peak head CG displacement "
@@ -104,6 +121,32 @@ def simulate(
         typer.echo(f"upright: {'settled' if st['stable'] else 'did not settle'} (head CG range "
                    f"{st['late_range_mm']:.2f} mm over the last 0.5 s; at the end {st['end_displacement_mm']:.1f} mm "
                    f"and {st['end_rotation_deg']:.1f}° from neutral; SPEC 4.2: < 2 mm, 15 mm, 5°)")
+
+
+def _check_tuning(cfg) -> None:
+    """Refuse (exit 2) a tuning_normaliser that makes the weights absurd for the run's table."""
+    from neckreflex.control.tuning import TuningTable
+
+    try:
+        TuningTable.load(cfg.tuning_csv, cfg.tuning_normaliser).check_weights()
+    except ValueError as exc:
+        fail(f"controller: {exc}")
+
+
+def _loading_checks(loading, scn) -> list[str]:
+    """Warnings about the loading known before simulating (validity range; a pulse that reaches
+    far past the run, as a time column in ms does); a pulse none of which falls inside the run
+    is refused (exit 2)."""
+    from neckreflex.experiments.runner import loading_warnings
+    from neckreflex.sim.loading import TorsoPulse, pulse_run_problems
+
+    out = []
+    if isinstance(loading, TorsoPulse):
+        error, span = pulse_run_problems(loading, scn.duration_s)
+        if error:
+            fail(error)
+        out += span
+    return out + loading_warnings(loading)
 
 
 def _upright_verdict(res, out_dir: Path) -> dict:
@@ -143,11 +186,11 @@ def reproduce(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from neckreflex.experiments.output import prepare_out_dir
+    from neckreflex.experiments.output import check_out_dir, prepare_out_dir
     from neckreflex.experiments.scenario import read_config_toml
     from neckreflex.experiments.study import StudyPlan, effective_workers, run_study
 
-    out_dir = prepare_out_dir(out, force=force, notify=note)
+    out_dir = check_out_dir(out, force=force)  # refused before anything; stale temporaries later
     plan = StudyPlan.quick() if quick else StudyPlan()
     if directions is not None:
         try:
@@ -160,6 +203,7 @@ def reproduce(
     if upright_duration is not None:
         plan = replace(plan, upright_duration_s=upright_duration)
     if config:
+        _input_file(config, "config file")
         scn_over, ctl_over = read_config_toml(config)
         plant_over = scn_over.pop("plant", {})
         if scn_over:
@@ -168,8 +212,13 @@ def reproduce(
             raise ValueError(f"config file {config}: [controller] a_min: the study sets a_min by posture "
                              "(0.03 lying, 0.05 upright, SPEC 3.3); remove it, or use simulate for one run")
         plan = replace(plan, controller=tuple(sorted(ctl_over.items())), plant=tuple(sorted(plant_over.items())))
+        from neckreflex.control import ControllerConfig
+        from neckreflex.presets import load as load_preset
+
+        _check_tuning(ControllerConfig.from_dict({**load_preset(preset)["controller"], **ctl_over}))
     plan = replace(plan, preset=preset)
     n = len(plan.scenarios())
+    out_dir = prepare_out_dir(out, force=force, notify=note)
     n_workers, why = effective_workers(workers or None, n)
     if why:
         note(why)

@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import ctypes.util
 import functools
+import logging
 import os
 import signal
 import sys
 import traceback
+from pathlib import Path
 from typing import NoReturn
 
 import typer
@@ -155,12 +157,68 @@ def route_mujoco_warnings() -> None:
         pass
 
 
+def _warning_origin(filename: str) -> str:
+    """The package a warning comes from (its file's top-level package), not its path."""
+    parts = Path(filename).parts
+    for marker in ("site-packages", "dist-packages"):
+        if marker in parts:
+            i = parts.index(marker)
+            if i + 1 < len(parts):
+                return Path(parts[i + 1]).stem
+    if "neckreflex" in parts:
+        return "neckreflex"
+    return Path(filename).stem or "python"
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):  # pragma: no cover - subprocess tests
+    warn(f"{_warning_origin(str(filename))}: {getattr(category, '__name__', 'Warning')}: {message}")
+
+
+class OneLineLogFormatter(logging.Formatter):
+    """A log record as one ``warning: Dask <logger> (<LEVEL>): <message>`` line: an exception
+    is named on the same line, its traceback is not printed."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        msg = record.getMessage()
+        exc = record.exc_info[1] if record.exc_info else None
+        if exc is not None:
+            msg += f" ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})"
+        return "warning: " + _one_line(f"Dask {record.name} ({record.levelname}): {msg}")
+
+
+#: Dask's logging, in this process and in the embedded cluster's workers (which inherit the
+#: environment): distributed's own levels, every line through :class:`OneLineLogFormatter`
+DASK_LOGGING = {
+    "version": 1, "disable_existing_loggers": False,
+    "formatters": {"one_line": {"()": "neckreflex.cli_errors.OneLineLogFormatter"}},
+    "handlers": {"stderr": {"class": "logging.StreamHandler", "formatter": "one_line", "stream": "ext://sys.stderr"}},
+    "loggers": {"distributed": {"level": "INFO", "handlers": ["stderr"], "propagate": False},
+                "distributed.client": {"level": "WARNING"}, "bokeh": {"level": "ERROR"},
+                "tornado": {"level": "CRITICAL"}, "tornado.application": {"level": "ERROR"}},
+}
+
+
+def route_dask_logs() -> None:
+    """Dask's log lines as one ``warning: Dask …`` line each (tracebacks folded into the line).
+    Call before anything imports distributed (a user's own ``DASK_LOGGING`` is kept)."""
+    os.environ.setdefault("DASK_LOGGING", repr(DASK_LOGGING))
+    if "distributed" in sys.modules:  # already configured: give its handlers the same form
+        for h in logging.getLogger("distributed").handlers:
+            h.setFormatter(OneLineLogFormatter())
+
+
 def guarded(func):
-    """Decorator for a Typer command: signals as interrupts, exceptions as one line + exit code."""
+    """Decorator for a Typer command: signals as interrupts, exceptions as one line + exit code,
+    Python warnings of any library as one ``warning:`` line each (no file path, no source line)."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
+        import warnings
+
         previous = install_signal_handlers()
+        shown = warnings.showwarning
+        warnings.showwarning = _show_warning
+        route_dask_logs()
         try:
             return func(*args, **kwargs)
         except typer.Exit:
@@ -179,6 +237,7 @@ def guarded(func):
             echo_error(msg)
             raise typer.Exit(code=code) from None
         finally:
+            warnings.showwarning = shown
             restore_signal_handlers(previous)
 
     return wrapper
@@ -218,6 +277,6 @@ def check_gl_environment() -> str | None:
 
 __all__ = [
     "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_DIVERGED", "EXIT_INTERRUPTED",
-    "EXIT_CODES_HELP", "Interrupted", "guarded", "route_mujoco_warnings", "fail", "warn", "note", "echo_error",
+    "EXIT_CODES_HELP", "Interrupted", "guarded", "route_mujoco_warnings", "route_dask_logs", "fail", "warn", "note", "echo_error",
     "describe_exception", "received_signal", "install_signal_handlers", "restore_signal_handlers", "check_gl_environment",
 ]

@@ -7,12 +7,32 @@ from typing import Optional
 
 import typer
 
+from neckreflex.cli_errors import note
+
 PRESET_HELP = "Parameter set under every run: reference (the paper's values) or calibrated."
 
 
 def _fail(msg: str, code: int = 2) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(code=code)
+    from neckreflex.cli_errors import fail
+
+    fail(msg, code)  # one line, whatever the message holds
+
+
+def _interrupted(what: str) -> None:
+    """One ``error:`` line for an interrupted many-run command, exit 130."""
+    from neckreflex.cli_errors import received_signal
+
+    _fail(f"interrupted by {received_signal() or 'SIGINT'}; {what}", code=130)
+
+
+def _capped_workers(workers: int, n_runs: int) -> int:
+    """``--workers`` capped at the CPU cores and the runs (as ``reproduce`` does), with a note."""
+    from neckreflex.experiments.study import available_cores, effective_workers
+
+    n, why = effective_workers(workers, max(1, n_runs))
+    if why and workers > available_cores():  # (the default 2 on a 1-run spec is capped silently)
+        note(why)
+    return n
 
 
 def _out_dir(out: Path, marker, command: str) -> Path:
@@ -45,8 +65,24 @@ def _progress():
 
 
 def _run_sweep_cli(spec, out: Path, workers: int, scheduler, keep_runs: bool, plots: bool, label: str) -> dict:
-    from neckreflex.studies.sweep import run_sweep
+    from neckreflex.studies.sweep import close_client, open_client, run_sweep
 
+    client = None
+    if scheduler:  # reached (or refused) before anything is written into --out
+        try:
+            client = open_client(workers, scheduler)
+        except ValueError as exc:
+            _fail(f"--scheduler {scheduler}: {exc}")
+    else:
+        workers = _capped_workers(workers, len(spec.points) * len(spec.bases))
+    try:
+        return _run_sweep_progress(spec, out, workers, scheduler, keep_runs, plots, label, client, run_sweep)
+    finally:
+        if client is not None:
+            close_client(client)
+
+
+def _run_sweep_progress(spec, out, workers, scheduler, keep_runs, plots, label, client, run_sweep) -> dict:
     with _progress() as prog:
         task = prog.add_task(label, total=None)
 
@@ -58,12 +94,11 @@ def _run_sweep_cli(spec, out: Path, workers: int, scheduler, keep_runs: bool, pl
 
         try:
             return run_sweep(spec, out, workers=workers, scheduler=scheduler, keep_runs=keep_runs, plots=plots,
-                             on_row=on_row, on_plan=on_plan)
+                             client=client, on_row=on_row, on_plan=on_plan)
         except ValueError as exc:
             _fail(str(exc))
         except KeyboardInterrupt:
-            typer.echo(f"interrupted: finished rows are in {out / 'results.csv'}; rerun to resume", err=True)
-            raise typer.Exit(code=130)
+            _interrupted(f"finished rows are in {out / 'results.csv'}; rerun to resume")
 
 
 def sweep(
@@ -86,6 +121,8 @@ def sweep(
     except ValueError as exc:
         _fail(str(exc))
     _out_dir(out, "sweep.json", "sweep")
+    for n in spec.notes:
+        note(n)
     s = _run_sweep_cli(spec, out, workers, scheduler, keep_runs, plots, "sweep")
     c = s["counts_this_call"]
     typer.echo(f"{s['planned']} planned runs: {s['skipped_finished']} already finished, {s['ran']} run now "
@@ -113,6 +150,11 @@ def rate(
     from neckreflex.analysis.rating import iso18571, read_curve_csv, rmse
     from neckreflex.experiments.output import check_json_file, write_json_file
 
+    import math
+
+    for name, v in (("--start", start), ("--end", end), ("--cfc", cfc)):
+        if v is not None and not math.isfinite(v):
+            _fail(f"{name} {v}: must be a finite number" + (" of seconds" if name != "--cfc" else " of Hz"))
     if json_out is not None:
         try:
             check_json_file(json_out, force=force)
@@ -156,6 +198,7 @@ def calibrate(
     write_preset: bool = typer.Option(False, "--write-preset", help="Install the result as the package's `calibrated` preset."),
 ) -> None:
     """Fit ≤ 4 declared parameters to the training volunteers with CMA-ES (SPEC §5)."""
+    from neckreflex.studies.calibration import CalibrationFailed, check_installable, check_spec
     from neckreflex.studies.calibration import calibrate as run_calibration
     from neckreflex.studies.calibration import read_spec
 
@@ -164,9 +207,12 @@ def calibrate(
         _require("dask.distributed", "studies")
     try:
         spec = read_spec(spec_file)
+        check_spec(spec)  # the data and one evaluation's scenarios, before anything is written
     except ValueError as exc:
         _fail(str(exc))
     _out_dir(out, ("calibration.json", "calibration-run.json"), "calibrate")
+    if workers > 0 and not scheduler:
+        workers = _capped_workers(workers, spec.popsize * 2)  # a generation: popsize x 2 conditions
     client = None
     try:
         if workers > 0 or scheduler:
@@ -182,9 +228,10 @@ def calibrate(
             s = run_calibration(spec, out, client=client, on_eval=on_eval)
     except ValueError as exc:
         _fail(str(exc))
+    except CalibrationFailed as exc:
+        _fail(str(exc), code=1)
     except KeyboardInterrupt:
-        typer.echo(f"interrupted: evaluations so far are in {out / 'evaluations.csv'}; rerun to resume", err=True)
-        raise typer.Exit(code=130)
+        _interrupted(f"evaluations so far are in {out / 'evaluations.csv'}; rerun to resume")
     finally:
         if client is not None:
             from neckreflex.studies.sweep import close_client
@@ -202,7 +249,11 @@ def calibrate(
         from neckreflex.presets import parse, preset_path
 
         text = (out / "calibrated.toml").read_text()
-        parse(text, "calibrated")
+        try:
+            check_installable(s, text)  # never a preset from a failed or non-finite fit
+            parse(text, "calibrated")
+        except ValueError as exc:
+            _fail(str(exc), code=1)
         preset_path("calibrated").write_text(text)
         typer.echo(f"installed as preset 'calibrated': {preset_path('calibrated')}")
 
@@ -227,6 +278,8 @@ def sensitivity(
         spec = read_spec(spec_file, preset=preset)
         if spec.method != "morris" or not spec.outputs:
             raise ValueError(f"sweep spec {spec_file}: needs parameters.method = \"morris\" and [[outputs]]")
+        if docs:
+            sens.check_docs(docs)  # before any run, not after all of them
     except ValueError as exc:
         _fail(str(exc))
     _out_dir(out, "sweep.json", "sensitivity")
