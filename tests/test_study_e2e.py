@@ -73,10 +73,13 @@ def test_summary_contract(study):
         assert t["mode"] in ("KF", "MLF", "KMLF") and 0.0 <= t["activation"] <= 1.0
         pert = (t["loading_deg"] + 180.0) % 360.0
         assert t["perturbation_deg"] == pytest.approx(pert - 360.0 if pert > 180.0 else pert)
-    st = s["strength"]
-    assert set(st) == {"flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm", "synergy_flexion_Nm",
-                       "synergy_extension_Nm"}
-    assert all(_num(v) for v in st.values())
+    st = dict(s["strength"])
+    wn = st.pop("whole_neck")  # SPEC 4.4 b beside the locked protocol's keys
+    keys = {"flexion_Nm", "extension_Nm", "lateral_bending_Nm", "axial_rotation_Nm", "synergy_flexion_Nm",
+            "synergy_extension_Nm"}
+    assert set(st) == keys and all(_num(v) for v in st.values())
+    assert set(wn) == keys | {"within_vasavada_2001_1sd", "force_point"}
+    assert all(_num(wn[k]) for k in keys) and wn["force_point"] == "head_cg"
     tm = s["timing"]
     assert set(tm) == {"wall_s", "simulations", "simulated_s"} and tm["simulations"] == 2 * 4 + 1 + 1
 
