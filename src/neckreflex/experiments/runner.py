@@ -159,9 +159,74 @@ def get_plant(dt_s: float, options=None):
     return plant
 
 
-def run_scenario(scn: Scenario, *, plant=None, progress=None) -> RunOutput:
+#: how runs are stepped: "batch" (the fast path, neckreflex.sim.batch; the default) or
+#: "reference" (neckreflex.sim.loop.simulate with the plant's own step: the readable reference)
+ENGINES = ("batch", "reference")
+
+
+def _output(scn: Scenario, loading, cfg, res: SimResult, plant_opts) -> RunOutput:
+    res.meta = {"loading": loading.describe(), "controller": cfg.to_dict(),
+                "plant": None if plant_opts is None else plant_opts.to_dict(), **res.meta}
+    kin = kinematics_table(res, scn.direction_deg)
+    met = headdrop_metrics(kin)
+    info_plant = get_plant(scn.dt_s, plant_opts)  # the model's data (ROM) for the warnings
+    warnings = loading_warnings(loading) + rom_warnings(res, info_plant)
+    return RunOutput(scn, res, kin, met, warnings)
+
+
+def run_scenarios(scns, *, batch_size: int | None = None, kernels: str | None = None, progress=None):
+    """Run several scenarios in lock-step batches (``neckreflex.sim.batch``); yield
+    ``(index, RunOutput)`` as each run finishes, or ``(index, exception)`` for a run that failed
+    (bad input, divergence): one run's failure never stops the others.
+
+    Every run's result is the one :func:`run_scenario` gives it alone, whatever else is in its
+    batch (tests/test_batch_engine.py). ``batch_size``: runs stepped together per group (default
+    ``neckreflex.sim.batch.DEFAULT_BATCH_SIZE``); ``kernels``: "numba" or "numpy" (default:
+    numba where it imports). ``progress(index, t)`` is called at every recorded sample."""
+    from neckreflex.control import ReflexController
+    from neckreflex.sim.batch import Job, simulate_many
+
+    scns = list(scns)
+    jobs, ready, failed = [], [], {}
+    for n, scn in enumerate(scns):
+        try:
+            loading, cfg = validate(scn)
+            opts = plant_options(scn)
+            job = Job(ReflexController(cfg, dt=scn.dt_s), loading, scn.duration_s,
+                      support_s=scn.support_effective_s, record_dt_s=scn.record_dt_s, plant_options=opts,
+                      progress=None if progress is None else (lambda t, n=n: progress(n, t)))
+        except Exception as exc:  # noqa: BLE001 - reported for this run
+            failed[n] = exc
+            continue
+        jobs.append(job)
+        ready.append((n, loading, cfg, opts))
+    yield from failed.items()
+    for j, res in simulate_many(jobs, batch_size=batch_size, kernels=kernels):
+        n, loading, cfg, opts = ready[j]
+        if isinstance(res, BaseException):
+            yield n, res
+            continue
+        try:
+            yield n, _output(scns[n], loading, cfg, res, opts)
+        except Exception as exc:  # noqa: BLE001
+            yield n, exc
+
+
+def run_scenario(scn: Scenario, *, plant=None, progress=None, engine: str = "batch") -> RunOutput:
+    """Run one scenario. ``engine="batch"`` (default): the fast path (one run of
+    :func:`run_scenarios`); ``"reference"``, or an explicit ``plant``: the readable reference
+    loop :func:`neckreflex.sim.loop.simulate` with that plant (default: this process's cached one).
+    Raises what the run raises (``SimulationDiverged``, ``ValueError``)."""
     from neckreflex.control import ReflexController
 
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if plant is None and engine == "batch":
+        prog = None if progress is None else (lambda n, t: progress(t))
+        for _, out in run_scenarios([scn], batch_size=1, progress=prog):
+            if isinstance(out, BaseException):
+                raise out
+            return out
     loading, cfg = validate(scn)
     plant = plant if plant is not None else get_plant(scn.dt_s, plant_options(scn))
     ctl = ReflexController(cfg, dt=scn.dt_s)
@@ -239,5 +304,5 @@ def write_run(out: RunOutput, out_dir: Path, *, plots: bool = True, animate: boo
     return out_dir
 
 
-__all__ = ["RunOutput", "run_scenario", "write_run", "validate", "make_loading", "get_plant",
+__all__ = ["RunOutput", "run_scenario", "run_scenarios", "ENGINES", "write_run", "validate", "make_loading", "get_plant",
            "loading_warnings", "rom_warnings", "PULSE_VALIDITY_PEAK_G"]

@@ -196,3 +196,81 @@ class HillBank:
         force *= self.f_max
         slope *= self._slope_scale
         return force, slope
+
+
+class HillRows:
+    """:class:`HillBank` for B rows (runs) at once: ``compute(a, L, Ldot)`` on (B, n) arrays.
+
+    The same operations in the same order as ``HillBank.compute``, each one numpy call for all
+    rows, so every row equals ``HillBank.compute`` of its own bank bit for bit (tested). Row i
+    takes its constants (F_max, L_ref, v_max, damping) from a bank with ``set_row(i, bank)``;
+    rows never set hold zeros (their results are finite and meaningless).
+    """
+
+    def __init__(self, n_rows: int, n: int):
+        B = int(n_rows)
+        self.shape = (B, int(n))
+        z = lambda: np.zeros(self.shape)  # noqa: E731
+        self.f_max, self._inv_lref, self._inv_scale, self._slope_scale = z(), z(), z(), z()
+        self._damping = np.zeros((B, 1))
+        self._pe_k = PE_SHAPE / PE_STRAIN
+        self._pe_norm = 1.0 / np.expm1(PE_SHAPE)
+        self.force, self.slope = z(), z()
+        self._lam, self._v, self._t1, self._t2, self._t3, self._fl = z(), z(), z(), z(), z(), z()
+        self._mask = np.zeros(self.shape, dtype=bool)
+
+    def set_row(self, i: int, bank: HillBank) -> None:
+        if bank.n != self.shape[1]:
+            raise ValueError(f"bank of {bank.n} elements for rows of {self.shape[1]}")
+        self.f_max[i] = bank.f_max
+        self._inv_lref[i] = bank._inv_lref
+        self._inv_scale[i] = bank._inv_scale
+        self._slope_scale[i] = bank._slope_scale
+        self._damping[i] = bank.params.damping
+
+    def compute(self, a, length, velocity):
+        """(force, slope) of every row, (B, n) internal buffers (HillBank.compute per row)."""
+        e, v, t1, t2, t3, fl = self._lam, self._v, self._t1, self._t2, self._t3, self._fl
+        force, slope = self.force, self.slope
+        np.multiply(length, self._inv_lref, out=e)
+        e -= 1.0
+        np.multiply(velocity, self._inv_scale, out=v)
+        np.multiply(e, e, out=fl)
+        fl *= -1.0 / (FL_WIDTH * FL_WIDTH)
+        np.exp(fl, out=fl)
+        fl *= a
+        np.minimum(v, 0.0, out=t1)
+        np.maximum(v, 0.0, out=t2)
+        fast_concentric = t1.min() < -1.0
+        np.multiply(t1, -1.0 / FV_A, out=t3)
+        t3 += 1.0
+        np.add(t1, 1.0, out=force)
+        force /= t3
+        np.square(t3, out=t3)
+        np.divide(FV_SLOPE0, t3, out=slope)
+        np.add(t2, FV_B, out=t3)
+        t2 *= FV_ECC
+        t2 /= t3
+        force += t2
+        np.square(t3, out=t3)
+        np.divide(FV_ECC * FV_B, t3, out=t3)
+        slope += t3
+        slope -= FV_SLOPE0
+        if fast_concentric:
+            np.less(v, -1.0, out=self._mask)
+            np.copyto(force, 0.0, where=self._mask)
+            np.copyto(slope, 0.0, where=self._mask)
+        force *= fl
+        slope *= fl
+        np.maximum(e, 0.0, out=t1)
+        t1 *= self._pe_k
+        np.expm1(t1, out=t1)
+        t1 *= self._pe_norm
+        force += t1
+        # parallel damping (a row without it adds v·0 = ±0 and 0: the same values as skipping)
+        np.multiply(v, self._damping, out=t1)
+        force += t1
+        slope += self._damping
+        force *= self.f_max
+        slope *= self._slope_scale
+        return force, slope

@@ -139,6 +139,84 @@ class PassiveJoints:
         return m - self.c * np.asarray(qdot, dtype=float)
 
 
+class PassiveRows:
+    """:class:`PassiveJoints` for B rows (runs): ``elastic(q)`` on (B, n) joint coordinates.
+
+    The same operations as ``PassiveJoints.elastic``, each one numpy call for all rows. Where
+    a row is inside every onset, the stiffening terms it computes are exact zeros, so its moment
+    and slope equal the linear fast path's (−k·(q − q_r) and −k) as values; every row equals
+    ``PassiveJoints.elastic`` of its own joints (tested). ``linear`` (B,) says which rows are
+    on the linear core. Row i takes its constants with ``set_row(i, joints)``.
+    """
+
+    def __init__(self, n_rows: int, n: int):
+        B, n = int(n_rows), int(n)
+        self.shape = (B, n)
+        self.k = np.zeros((B, n))
+        self.q_rest = np.zeros((B, n))
+        self._on = np.zeros((B, 2, n))
+        self._inv_th = np.ones((B, 2, n))
+        self._amp = np.zeros((B, 2, n))
+        self._on_min = np.full((B, n), np.inf)
+        self.moment = np.zeros((B, n))
+        self.dmdq = np.zeros((B, n))
+        self.linear = np.ones(B, dtype=bool)
+        self._d = np.zeros((B, n))
+        self._x = np.zeros((B, n))
+        self._inside = np.zeros((B, n), dtype=bool)
+        self._X = np.zeros((B, 2, n))
+        self._C = np.zeros((B, 2, n))
+        self._T = np.zeros((B, 2, n))
+        self._dE = np.zeros((B, 2, n))
+
+    def set_row(self, i: int, joints: PassiveJoints) -> None:
+        if joints.n != self.shape[1]:
+            raise ValueError(f"joints of {joints.n} coordinates for rows of {self.shape[1]}")
+        self.k[i] = joints.k
+        self.q_rest[i] = joints.q_rest
+        self._on[i] = joints._on
+        self._inv_th[i] = joints._inv_th
+        self._amp[i] = joints._amp
+        self._on_min[i] = joints._on_min
+
+    def elastic(self, q):
+        """(moment, dM/dq) of every row, (B, n) internal buffers; sets ``linear``."""
+        d = self._d
+        np.subtract(q, self.q_rest, out=d)
+        ad = self._x
+        np.abs(d, out=ad)
+        np.less(ad, self._on_min, out=self._inside)
+        np.multiply(self.k, d, out=self.moment)
+        np.negative(self.moment, out=self.moment)
+        self._inside.all(axis=1, out=self.linear)
+        if self.linear.all():
+            np.negative(self.k, out=self.dmdq)
+            return self.moment, self.dmdq
+        X, C, T = self._X, self._C, self._T
+        np.negative(d, out=X[:, 0])
+        X[:, 1] = d
+        X -= self._on
+        X *= self._inv_th
+        np.maximum(X, 0.0, out=X)
+        np.minimum(X, U_CAP, out=C)
+        np.exp(C, out=T)
+        T -= 1.0
+        dE = self._dE
+        np.multiply(self._amp, T, out=dE)
+        T -= C
+        T *= self._amp
+        X -= C
+        X *= dE
+        T += X
+        self.moment -= T[:, 1]
+        self.moment += T[:, 0]
+        dE *= self._inv_th
+        np.add(dE[:, 0], dE[:, 1], out=self.dmdq)
+        self.dmdq += self.k
+        np.negative(self.dmdq, out=self.dmdq)
+        return self.moment, self.dmdq
+
+
 def passive_curve(q, k, rom_neg, rom_pos, params: PassiveParams = PassiveParams()):
     """Elastic moment (N m) and ∂M/∂q over an array of angles for one coordinate."""
     q = np.asarray(q, dtype=float)

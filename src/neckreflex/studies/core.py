@@ -164,36 +164,75 @@ def evaluate(task: dict) -> dict:
     A pure function of its input (the plant is a per-process cache, reset before every run).
     Bad input or a diverged simulation gives a row with ``status`` and ``error``, never raises.
     """
-    from neckreflex.control.parts import default_parts
-    from neckreflex.experiments.runner import run_scenario
-    from neckreflex.experiments.scenario import Scenario
+    return evaluate_block([task], batch_size=1)[0]
+
+
+def _row_error(row: dict, exc: BaseException) -> None:
     from neckreflex.sim.loop import SimulationDiverged
 
-    row = {"run_id": task["run_id"], "base": task["base"], **task["params"]}
-    t0 = time.perf_counter()
-    try:
-        scn = Scenario.from_dict(task["scenario"])
-        with warnings.catch_warnings():
-            # MuJoCo's own warning on a diverging state would print in the worker; the row's
-            # status and error already report the divergence
-            warnings.filterwarnings("ignore", message="MuJoCo:", category=RuntimeWarning)
-            out = run_scenario(scn)  # the runner's per-process plant cache: one warm plant per worker
-        mets = run_metrics(out, default_parts())
-        row.update(status="ok", error="")
-        row.update(mets)
-        # steps actually simulated: a head-support phase restored from the plant's cache is not
-        support = 0.0 if out.result.meta.get("support_restored") else out.result.support_s
-        row["sim_steps"] = int(round((out.result.duration_s + support) / scn.dt_s))
-        row["sim_wall_s"] = out.result.wall_s
-        if task.get("keep_dir"):
-            from neckreflex.experiments.runner import write_run
-
-            write_run(out, Path(task["keep_dir"]), plots=bool(task.get("plots")))
-    except SimulationDiverged as exc:
+    if isinstance(exc, SimulationDiverged):
         row.update(status="diverged", error=str(exc).splitlines()[0])
-    except (ValueError, TypeError) as exc:
+    elif isinstance(exc, (ValueError, TypeError)):
         row.update(status="error", error=f"bad input: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-    except Exception as exc:  # noqa: BLE001 - a row with its error, not a lost run
+    else:  # a row with its error, not a lost run
         row.update(status="error", error=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
-    row["wall_s"] = time.perf_counter() - t0
-    return row
+
+
+def evaluate_block(tasks: list[dict], batch_size: int | None = None) -> list[dict]:
+    """:func:`evaluate` for several runs at once, stepped in lock-step batches of
+    ``batch_size`` (``experiments.runner.run_scenarios``); rows in the order of ``tasks``.
+
+    A run's row does not depend on the block or batch it ran in (the results are those of the
+    run alone; only the timing columns differ). Each row's ``wall_s`` is its share of the
+    block's time (its own set-up and post-processing plus its share of every batch step)."""
+    from neckreflex.control.parts import default_parts
+    from neckreflex.experiments.runner import run_scenarios, write_run
+    from neckreflex.experiments.scenario import Scenario
+
+    t_block = time.perf_counter()
+    rows = [{"run_id": t["run_id"], "base": t["base"], **t["params"]} for t in tasks]
+    scns, where = [], []
+    for n, task in enumerate(tasks):
+        try:
+            scns.append(Scenario.from_dict(task["scenario"]))
+            where.append(n)
+        except Exception as exc:  # noqa: BLE001
+            _row_error(rows[n], exc)
+    own = [0.0] * len(tasks)  # each run's own time outside the batch steps (post-processing)
+    parts = default_parts()
+    with warnings.catch_warnings():
+        # MuJoCo's own warning on a diverging state would print in the worker; the row's
+        # status and error already report the divergence
+        warnings.filterwarnings("ignore", message="MuJoCo:", category=RuntimeWarning)
+        it = run_scenarios(scns, batch_size=batch_size)
+        while True:
+            try:
+                j, out = next(it)
+            except StopIteration:
+                break
+            t0 = time.perf_counter()
+            n = where[j]
+            row = rows[n]
+            if isinstance(out, BaseException):
+                _row_error(row, out)
+                own[n] += time.perf_counter() - t0
+                continue
+            try:
+                mets = run_metrics(out, parts)
+                row.update(status="ok", error="")
+                row.update(mets)
+                # steps actually simulated: a head-support phase restored from the plant's cache is not
+                support = 0.0 if out.result.meta.get("support_restored") else out.result.support_s
+                row["sim_steps"] = int(round((out.result.duration_s + support) / scns[j].dt_s))
+                row["sim_wall_s"] = out.result.wall_s
+                if tasks[n].get("keep_dir"):
+                    write_run(out, Path(tasks[n]["keep_dir"]), plots=bool(tasks[n].get("plots")))
+            except Exception as exc:  # noqa: BLE001
+                _row_error(row, exc)
+            own[n] += time.perf_counter() - t0
+    total = time.perf_counter() - t_block
+    sims = [r.get("sim_wall_s", 0.0) or 0.0 for r in rows]
+    rest = max(0.0, total - sum(sims) - sum(own)) / max(1, len(rows))  # set-up shared by the block
+    for n, row in enumerate(rows):
+        row["wall_s"] = sims[n] + own[n] + rest
+    return rows

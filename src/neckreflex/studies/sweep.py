@@ -53,6 +53,8 @@ class SweepSpec:
     outputs: list[dict] = field(default_factory=list)
     text: str = ""
     source: str = ""
+    #: runs stepped together per worker ([sweep] batch_size; None: the engine's choice)
+    batch_size: int | None = None
 
     @property
     def sha256(self) -> str:
@@ -89,7 +91,7 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
     head = doc.get("sweep", {})
     if not isinstance(head, dict):
         bad("[sweep] must be a table")
-    allowed_head = {"preset", "seed", "name", "description"}
+    allowed_head = {"preset", "seed", "name", "description", "batch_size"}
     if set(head) - allowed_head:
         bad(f"unknown [sweep] key(s) {sorted(set(head) - allowed_head)}; allowed: {sorted(allowed_head)}")
     preset = preset or head.get("preset", "reference")
@@ -100,6 +102,10 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
     seed = head.get("seed")
     if seed is not None and not isinstance(seed, int):
         bad(f"[sweep] seed must be an integer, got {seed!r}")
+    batch_size = head.get("batch_size")
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int)
+                                   or not 1 <= batch_size <= 256):
+        bad(f"[sweep] batch_size must be an integer in [1, 256] (runs stepped together per worker), got {batch_size!r}")
     bases = doc.get("base")
     if not isinstance(bases, list) or not bases:
         bad("at least one [[base]] scenario is needed")
@@ -191,7 +197,8 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
             bad(f"output {o!r}: needs base (one of {sorted(names_seen)}) and metric (one of the row metrics)")
         o.setdefault("label", f"{o['base']}: {o['metric']}")
     return SweepSpec(bases=bases, method=method, names=names, points=points, preset=preset, problem=problem,
-                     sample=sample, levels=levels, seed=seed, outputs=outputs, text=text, source=source)
+                     sample=sample, levels=levels, seed=seed, outputs=outputs, text=text, source=source,
+                     batch_size=batch_size)
 
 
 def read_spec(path: str | Path, *, preset: str | None = None) -> SweepSpec:
@@ -277,12 +284,21 @@ class RowWriter:
 # --- execution -------------------------------------------------------------------------------
 
 def _warm(dts):
-    """Build this worker's plants once (they stay warm for all its runs)."""
+    """Build this worker's plants once (they stay warm for all its runs) and load (or compile)
+    the batch engine's kernels."""
     from neckreflex.experiments.runner import get_plant
+    from neckreflex.sim.batch import warm_up
 
     for dt in dts:
         get_plant(dt)
+        warm_up(dt)
     return os.getpid()
+
+
+def _bare_step_s() -> float:
+    from neckreflex.sim.batch import bare_step_s
+
+    return bare_step_s()
 
 
 def open_client(workers: int = 2, scheduler: str | None = None, *, connect_timeout: str = "10s"):
@@ -352,9 +368,58 @@ def _new_scratch_dir() -> Path:
     return d
 
 
-def execute(tasks: list[dict], client, on_row: Callable[[dict], None]) -> list[str]:
+def _batch_key(task: dict) -> tuple:
+    """Runs likely to share a lock-step batch (controller structure and time step) sort together."""
+    scn = task["scenario"]
+    ctl = scn.get("controller", {})
+    return (float(scn.get("dt_s", 5e-4)), str(scn.get("mode", "KMLF")), float(ctl.get("delay_K_s", 0.02)),
+            float(ctl.get("delay_ML_s", 0.01)), str(ctl.get("tone_pattern", "onset")))
+
+
+def blocks(tasks: list[dict], workers: int, batch_size: int | None = None) -> list[list[dict]]:
+    """The Dask tasks of a sweep: blocks of runs, each stepped in lock-step batches in its worker.
+
+    Runs are sorted so that those of one controller structure and time step share blocks;
+    the number of blocks is a multiple of the workers and at least two per worker (a block
+    lost with its worker, and the last blocks, are then small), and no block holds more than
+    ``batch_size`` runs (default ``neckreflex.sim.batch.DEFAULT_BATCH_SIZE``: one batch)."""
+    from neckreflex.sim.batch import DEFAULT_BATCH_SIZE
+
+    B = DEFAULT_BATCH_SIZE if batch_size is None else int(batch_size)
+    if B < 1:
+        raise ValueError(f"batch size must be >= 1, got {batch_size}")
+    if not tasks:
+        return []
+    W = max(1, int(workers))
+    order = sorted(tasks, key=_batch_key)
+    n = len(order)
+    n_blocks = min(n, W * max(2, math.ceil(n / (W * B))))
+    size, extra = divmod(n, n_blocks)
+    out, i = [], 0
+    for b in range(n_blocks):
+        k = size + (1 if b < extra else 0)
+        out.append(order[i:i + k])
+        i += k
+    return out
+
+
+def _block_key(block: list[dict]) -> str:
+    h = hashlib.sha256("\n".join(t["run_id"] for t in block).encode()).hexdigest()[:16]
+    return f"neckreflex-block-{h}"
+
+
+def _evaluate_block(block: list[dict], runs_per_batch: int | None = None) -> list[dict]:
+    from neckreflex.studies.core import evaluate_block
+
+    return evaluate_block(block, batch_size=runs_per_batch)
+
+
+def execute(tasks: list[dict], client, on_row: Callable[[dict], None], *, batch_size: int | None = None) -> list[str]:
     """Run ``tasks`` on the client; call ``on_row`` for each finished row (in the client
-    process). Returns the run_ids that could not be run (their worker died too often)."""
+    process). Returns the run_ids that could not be run (their worker died too often).
+
+    One Dask task per block of runs (:func:`blocks`); a worker steps a block's runs in lock-step
+    batches (``studies.core.evaluate_block``), so rows arrive a block at a time."""
     from dask.distributed import as_completed
 
     if not tasks:
@@ -367,25 +432,36 @@ def execute(tasks: list[dict], client, on_row: Callable[[dict], None]) -> list[s
         raise ValueError(f"Dask worker {w} runs neckreflex {v}, this client {mine}: install the same code on every worker")
     dts = sorted({float(t["scenario"].get("dt_s", 5e-4)) for t in tasks})
     client.run(_warm, dts)
-    futures = client.map(evaluate, tasks, key=[f"neckreflex-run-{t['run_id']}" for t in tasks])
+    n_workers = max(1, len(theirs))
+    blks = blocks(tasks, n_workers, batch_size)
+    # (client.map has a batch_size of its own: the engine's goes by another name)
+    futures = client.map(_evaluate_block, blks, runs_per_batch=batch_size, key=[_block_key(b) for b in blks])
     lost = []
-    by_key = {f.key: t for f, t in zip(futures, tasks)}
+    by_key = {f.key: b for f, b in zip(futures, blks)}
     for fut in as_completed(futures):
         try:
-            row = fut.result()
-        except Exception:  # noqa: BLE001 - KilledWorker etc.: not written, a rerun retries it
-            lost.append(by_key[fut.key]["run_id"])
+            rows = fut.result()
+        except Exception:  # noqa: BLE001 - KilledWorker etc.: not written, a rerun retries them
+            lost.extend(t["run_id"] for t in by_key[fut.key])
             continue
-        row["sample"] = by_key[fut.key].get("sample", "")
-        on_row(row)
+        for task, row in zip(by_key[fut.key], rows):
+            row["sample"] = task.get("sample", "")
+            on_row(row)
         fut.release()
     return lost
 
 
 def run_sweep(spec: SweepSpec, out_dir: Path, *, workers: int = 2, scheduler: str | None = None,
               keep_runs: bool = False, plots: bool = False, client=None,
-              on_row: Callable[[dict], None] | None = None, on_plan: Callable[[int, int], None] | None = None) -> dict:
-    """Run (or resume) a sweep into ``out_dir``; return its summary (also written as sweep.json)."""
+              on_row: Callable[[dict], None] | None = None, on_plan: Callable[[int, int], None] | None = None,
+              batch_size: int | None = None) -> dict:
+    """Run (or resume) a sweep into ``out_dir``; return its summary (also written as sweep.json).
+
+    ``batch_size`` (default: the spec's ``[sweep] batch_size``, else the engine's choice): runs
+    stepped together in lock-step per worker. sweep.json records ``step_cost``: the cost of one
+    simulated step in the workers (their time in the runs over the steps simulated) beside the
+    cost of one bare MuJoCo step of the model measured in the same workers just before."""
+    batch_size = batch_size if batch_size is not None else spec.batch_size
     out_dir = Path(out_dir)
     tasks, cells = design(spec)
     names = fieldnames(spec)
@@ -411,12 +487,13 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, workers: int = 2, scheduler: st
     meta = {"neckreflex_version": __version__, "code_version": code_version(), "preset": spec.preset, "spec": spec.source,
             "spec_sha256": spec.sha256, "method": spec.method, "parameters": spec.names,
             "problem": spec.problem, "levels": spec.levels, "seed": spec.seed,
-            "planned": len(tasks), "bases": [b["name"] for b in spec.bases]}
+            "planned": len(tasks), "bases": [b["name"] for b in spec.bases], "batch_size": batch_size}
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     if on_plan:
         on_plan(len(tasks), len(done))
     writer = RowWriter(results, names)
     counts = {"ok": 0, "diverged": 0, "error": 0}
+    this_call: list[dict] = []
     t0 = time.perf_counter()
     own = client is None
     try:
@@ -424,14 +501,17 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, workers: int = 2, scheduler: st
             client = client or open_client(workers, scheduler)
 
             def _row(row):
+                this_call.append(row)
                 writer.write(row)
                 counts[row["status"]] = counts.get(row["status"], 0) + 1
                 if on_row:
                     on_row(row)
 
-            lost = execute(todo, client, _row)
+            bare = client.run(_bare_step_s)  # the machine's bare step, in the workers, before the runs
+            lost = execute(todo, client, _row, batch_size=batch_size)
         else:
             lost = []
+            bare = {}
     finally:
         writer.close()
         if own and client is not None:
@@ -439,8 +519,22 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, workers: int = 2, scheduler: st
     wall = time.perf_counter() - t0
     rows = read_results(results, names)
     ids = [r["run_id"] for r in rows]
+    steps = sum(int(r["sim_steps"]) for r in this_call if r.get("status") == "ok")
+    in_runs = sum(float(r["wall_s"]) for r in this_call if r.get("status") == "ok")
+    bare_s = float(np.median(list(bare.values()))) if bare else None
+    per_step = in_runs / steps if steps else None
+    from neckreflex.sim.batch import DEFAULT_BATCH_SIZE
+
+    step_cost = {"per_step_us": None if per_step is None else per_step * 1e6,
+                 "bare_step_us": None if bare_s is None else bare_s * 1e6,
+                 "per_step_over_bare": None if per_step is None or not bare_s else per_step / bare_s,
+                 "steps_simulated": steps, "batch_size": batch_size or DEFAULT_BATCH_SIZE,
+                 "what": "per_step: the workers' time in this call's ok runs (set-up, simulation, metrics) over "
+                         "the steps they simulated; bare_step: one mj_step of the built model (implicitfast, "
+                         "constant controls) in the same workers, median over workers, measured before the runs"}
     summary = {**meta, "skipped_finished": len(done), "ran": len(todo) - len(lost), "lost": lost,
-               "counts_this_call": counts, "rows": len(rows), "unique_run_ids": len(set(ids)), "wall_s": wall}
+               "counts_this_call": counts, "rows": len(rows), "unique_run_ids": len(set(ids)), "wall_s": wall,
+               "step_cost": step_cost}
     meta_path.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

@@ -1,0 +1,299 @@
+"""The reflex controller for B runs at once: :class:`ReflexController`'s step over (B, n) arrays.
+
+This is a fast path, not a second method: the equations, their order and every floating-point
+operation are those of :meth:`ReflexController.step` (the readable reference, docs/controller.md),
+applied row by row to B independent runs that share a time step. Each row is set up by a
+:class:`ReflexController` of its own (``reset_row(i, ctl)`` copies the state that ``ctl.reset``
+made, ``arm_row`` the gains that ``ctl.arm_mlf`` set), so the validation, the tuning table, the
+delays and the tone floor are built once, by the reference code. Tests hold every row equal, bit
+for bit, to a single controller fed the same inputs.
+
+What the rows may differ in: every number of the configuration (gains, a_min, time constants,
+thresholds, tuning table, length-feedback variant). What they must share (:func:`structure`):
+mode, delays in steps, output, tone-floor rule, the activation/deactivation order and n.
+
+Per step, the head–neck kinematics (θ, θ̇, α: a few scalars per run) are computed per row with
+Python's ``math`` exactly as the reference does (the same libm calls whatever B is, so a row's
+result never depends on the batch it is in); everything with n parts is one numpy operation
+for all rows. The delay lines share one write position: a row reset to zeros has no phase.
+
+numpy only, like the rest of ``neckreflex.control``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from neckreflex.control.controller import ReflexController
+from neckreflex.control.tuning import wrap_deg
+
+
+def structure(ctl: ReflexController) -> tuple:
+    """What rows of one batch must share (configurations that differ only in numbers batch)."""
+    cfg = ctl.config
+    return (cfg.mode, ctl.n_K, ctl.n_ML, ctl.output, cfg.tone_pattern == "follow",
+            ctl._pick is np.minimum, ctl.n_parts, round(ctl.dt, 15))
+
+
+class BatchReflexController:
+    """B rows of :class:`ReflexController` stepped together (same equations, same results).
+
+    ``reset_row(i, ctl)`` after ``ctl.reset(...)``: row i takes ctl's onset state and constants.
+    ``arm_row(i, ctl)`` after ``ctl.arm_mlf(...)``. ``step(H, L, V)`` advances every row one dt
+    with the sensors H (B, 3), L (B, n), V (B, n) and returns the activations (B, n) (an internal
+    buffer, valid until the next step). ``theta_rad``, ``alpha_deg`` (lists) and ``u_K`` (B,)
+    are the recorded quantities of each row, as the single controller's properties.
+    Rows never reset hold zeros and are stepped too (harmless; the caller ignores them).
+    """
+
+    def __init__(self, template: ReflexController, n_rows: int):
+        B, n = int(n_rows), template.n_parts
+        if B < 1:
+            raise ValueError(f"n_rows must be >= 1, got {n_rows}")
+        self.n_rows, self.n_parts = B, n
+        self.key = structure(template)
+        cfg = template.config
+        self.dt = template.dt
+        self.n_K, self.n_ML = template.n_K, template.n_ML
+        self._use_K, self._use_ML, self._passive = template._use_K, template._use_ML, template._passive
+        self._follow = cfg.tone_pattern == "follow"
+        self._pick = template._pick
+        self._src = template.output
+        n_nodes, n_int = template._nodes.shape[0], template._slopes.shape[0]
+        # per-row constants
+        self._nodes = np.zeros((B, n_nodes, n))
+        self._slopes = np.zeros((B, n_int, n))
+        self._amin = np.zeros((B, n))
+        self._E1 = np.zeros((B, n))
+        self._C1 = np.zeros((B, n))
+        self._Ea = np.zeros((B, n))
+        self._Ed = np.zeros((B, n))
+        self._gL = np.zeros((B, n))
+        self._gLd = np.zeros((B, n))
+        self._kth = [0.0] * B
+        self._kthd = [0.0] * B
+        self._thr2 = [0.0] * B
+        self._tables = [None] * B  # each row's TuningTable (its locate())
+        # per-row state (scalars as Python lists: the kinematics are per row, in math)
+        self._onset = [(1.0, 0.0, 0.0)] * B
+        self.theta_rad = [0.0] * B
+        self.theta_dot = [0.0] * B
+        self.alpha_deg = [0.0] * B
+        self._step_index = np.zeros(B, dtype=np.int64)
+        self._armed = np.zeros(B, dtype=bool)
+        self._L0 = np.zeros((B, n))  # L0 where armed, 0 elsewhere (finite; those rows are zeroed)
+        self._Ne = np.zeros((B, n))
+        self._Na = np.zeros((B, n))
+        self._lo = np.zeros((B, n))  # tone floor a_min w(alpha_onset) (or delayed alpha: follow)
+        self._ring_K = np.zeros((self.n_K + 1, B, n))
+        self._ring_uK = np.zeros((self.n_K + 1, B))
+        self._pos_K = 0
+        self._ring_ML = np.zeros((self.n_ML + 1, B, n))
+        self._pos_ML = 0
+        self._ring_alpha = np.zeros((self.n_K + 1, B))
+        self._pos_alpha = 0
+        self._rows_K = list(self._ring_K)
+        self._rows_ML = list(self._ring_ML)
+        # work buffers
+        self._w = np.zeros((B, n))
+        self._wf = np.zeros((B, n))
+        self._u = np.zeros((B, n))
+        self._d = np.zeros((B, n))
+        self._tmp = np.zeros((B, n))
+        self._tmp2 = np.zeros((B, n))
+        self._Nh = np.zeros((B, n))
+        self._mask = np.zeros((B, n), dtype=bool)
+        self._a = np.zeros((B, n))
+        self._zeros = np.zeros((B, n))
+        self._ones = np.ones((B, n))
+        self._rows = np.arange(B)
+        self._idx = np.zeros(B, dtype=np.intp)
+        self._frac = np.zeros((B, 1))
+        self._uk = np.zeros((B, 1))
+
+    # -- rows ------------------------------------------------------------------------------------
+    def _check(self, ctl: ReflexController) -> None:
+        if structure(ctl) != self.key:
+            raise ValueError(f"controller structure {structure(ctl)} differs from the batch's {self.key}")
+
+    def reset_row(self, i: int, ctl: ReflexController) -> np.ndarray:
+        """Row i takes the state ``ctl.reset(...)`` just made (and ctl's constants); returns
+        the row's initial activation (the same as ``ctl.reset`` returned)."""
+        self._check(ctl)
+        st = ctl.state
+        n = self.n_parts
+        self._tables[i] = ctl.tuning
+        self._nodes[i] = ctl._nodes
+        self._slopes[i] = ctl._slopes
+        self._amin[i] = ctl._amin
+        self._E1[i] = ctl._E1
+        self._C1[i] = ctl._C1
+        self._Ea[i] = ctl._Ea
+        self._Ed[i] = ctl._Ed
+        self._kth[i] = ctl._kth
+        self._kthd[i] = ctl._kthd
+        self._thr2[i] = ctl._thr2
+        self._gL[i] = np.broadcast_to(ctl._gL, (n,))
+        self._gLd[i] = np.broadcast_to(ctl._gLd, (n,))
+        self._onset[i] = st.onset
+        self.theta_rad[i] = st.theta_rad
+        self.theta_dot[i] = st.theta_dot
+        self.alpha_deg[i] = st.alpha_deg
+        self._step_index[i] = st.step_index
+        self._armed[i] = st.mlf_armed
+        self._L0[i] = st.L0 if st.mlf_armed else 0.0
+        self._Ne[i] = st.N_e
+        self._Na[i] = st.N_a
+        self._lo[i] = ctl._lo
+        # the single controller's rings start all zeros (alpha: all alpha_onset); any phase will do
+        if np.any(st.ring_K) or np.any(st.ring_uK) or np.any(st.ring_ML):
+            raise ValueError("reset_row needs a controller just reset (its delay lines must be empty)")
+        self._ring_K[:, i] = 0.0
+        self._ring_uK[:, i] = 0.0
+        self._ring_ML[:, i] = 0.0
+        self._ring_alpha[:, i] = st.ring_alpha[0]
+        a = ctl.activation
+        self._a[i] = a
+        return a
+
+    def arm_row(self, i: int, ctl: ReflexController) -> None:
+        """Row i takes L0 and the gains that ``ctl.arm_mlf(t, L)`` just set."""
+        st = ctl.state
+        if not st.mlf_armed:
+            raise ValueError("arm_row needs a controller whose MLF is armed")
+        n = self.n_parts
+        self._L0[i] = st.L0
+        self._gL[i] = np.broadcast_to(ctl._gL, (n,))
+        self._gLd[i] = np.broadcast_to(ctl._gLd, (n,))
+        self._armed[i] = True
+
+    @property
+    def u_K(self) -> np.ndarray:
+        """(B,) delayed KF signal u_K(t - T_K) of each row (zeros if KF is off)."""
+        return self._ring_uK[self._pos_K] if self._use_K else self._zeros[:, 0]
+
+    def activation_row(self, i: int) -> np.ndarray:
+        return self._a[i]
+
+    # -- step ------------------------------------------------------------------------------------
+    def _locate_rows(self, alphas) -> None:
+        idx, frac = self._idx, self._frac
+        for r, al in enumerate(alphas):
+            i, f = self._tables[r].locate(al) if self._tables[r] is not None else (0, 0.0)
+            idx[r] = i
+            frac[r, 0] = f
+
+    def step(self, H, L, V) -> np.ndarray:
+        """Advance every row one dt: H (B, 3), L (B, n), V (B, n) -> activations (B, n)."""
+        dt = self.dt
+        atan2, sqrt, degrees = math.atan2, math.sqrt, math.degrees
+        theta_l, thetad_l, alpha_l = self.theta_rad, self.theta_dot, self.alpha_deg
+        onset, kth, kthd, thr2 = self._onset, self._kth, self._kthd, self._thr2
+        uk = self._uk
+        # Kinematics per row, exactly ReflexController.step's scalar code.
+        for r, (hx, hy, hz) in enumerate(H.tolist()):
+            ox, oy, oz = onset[r]
+            cx = hy * oz - hz * oy
+            cy = hz * ox - hx * oz
+            cz = hx * oy - hy * ox
+            theta = atan2(sqrt(cx * cx + cy * cy + cz * cz), hx * ox + hy * oy + hz * oz)
+            theta_dot = (theta - theta_l[r]) / dt
+            dx = hx - ox
+            dy = hy - oy
+            r2 = dx * dx + dy * dy
+            if r2 > 0.0 and r2 >= thr2[r]:
+                alpha_l[r] = wrap_deg(degrees(atan2(dy, dx)) + 180.0)
+            theta_l[r] = theta
+            thetad_l[r] = theta_dot
+            u = kth[r] * theta + kthd[r] * theta_dot
+            uk[r, 0] = 0.0 if u < 0.0 else u
+        self._step_index += 1
+        if self._passive:
+            self._a.fill(0.0)
+            return self._a
+        rows = self._rows
+        # w_i(alpha) per row: slopes[i]·f + nodes[i] (ReflexController._update_weights)
+        self._locate_rows(alpha_l)
+        w = self._w
+        np.multiply(self._slopes[rows, self._idx], self._frac, out=w)
+        np.add(w, self._nodes[rows, self._idx], out=w)
+        lo = self._lo
+        if self._follow:  # the floor follows alpha(t - T_K) (ReflexController._update_floor)
+            ra = self._ring_alpha
+            ra[self._pos_alpha] = alpha_l
+            pa = self._pos_alpha + 1
+            if pa > self.n_K:
+                pa = 0
+            self._pos_alpha = pa
+            self._locate_rows(ra[pa].tolist())
+            wf = self._wf
+            np.multiply(self._slopes[rows, self._idx], self._frac, out=wf)
+            np.add(wf, self._nodes[rows, self._idx], out=wf)
+            np.multiply(wf, self._amin, out=lo)
+        u = self._u
+        if self._use_K:
+            p = self._pos_K
+            rK = self._rows_K
+            np.multiply(w, uk, out=rK[p])
+            self._ring_uK[p] = uk[:, 0]
+            p += 1
+            if p > self.n_K:
+                p = 0
+            self._pos_K = p
+            uKd = rK[p]
+            if not self._use_ML:
+                np.maximum(uKd, lo, out=u)
+                np.minimum(u, self._ones, out=u)
+        if self._use_ML:
+            p = self._pos_ML
+            rML = self._rows_ML
+            row = rML[p]
+            d, L0 = self._d, self._L0
+            np.greater(L, L0, out=self._mask)
+            np.subtract(L, L0, out=d)
+            np.multiply(d, self._gL, out=row)
+            np.multiply(V, self._gLd, out=self._tmp)
+            np.add(row, self._tmp, out=row)
+            np.maximum(row, self._zeros, out=row)
+            np.multiply(row, self._mask, out=row)  # only while lengthened beyond L0
+            if not self._armed.all():
+                row[~self._armed] = 0.0  # not armed: no length feedback (SPEC §3.2)
+            p += 1
+            if p > self.n_ML:
+                p = 0
+            self._pos_ML = p
+            delayed = rML[p]
+            if self._use_K:
+                np.add(uKd, delayed, out=u)
+                np.maximum(u, lo, out=u)
+            else:
+                np.maximum(delayed, lo, out=u)
+            np.minimum(u, self._ones, out=u)
+        # Activation dynamics, exact exponential (ZOH) per stage (ReflexController.step).
+        Ne, Na, d0, Nh, t1 = self._Ne, self._Na, self._d, self._Nh, self._tmp
+        np.subtract(Ne, u, out=d0)
+        np.multiply(d0, self._C1, out=Nh)
+        np.add(Nh, u, out=Nh)
+        np.multiply(d0, self._E1, out=d0)
+        np.add(u, d0, out=Ne)
+        D = self._tmp2
+        np.subtract(Nh, Na, out=D)
+        np.multiply(D, self._Ea, out=t1)
+        np.multiply(D, self._Ed, out=D)
+        self._pick(t1, D, out=t1)
+        np.subtract(Nh, t1, out=Na)
+        flush = (self._step_index & 1023) == 0
+        if flush.any():  # the reference's subnormal flush, at each row's own step count
+            for r in np.flatnonzero(flush):
+                np.copyto(Ne[r], 0.0, where=np.abs(Ne[r]) < 1e-200)
+                np.copyto(Na[r], 0.0, where=np.abs(Na[r]) < 1e-200)
+        a = self._a
+        src = Na if self._src == "activation" else (Ne if self._src == "excitation" else u)
+        np.maximum(src, self._zeros, out=a)
+        np.minimum(a, self._ones, out=a)
+        return a
+
+
+__all__ = ["BatchReflexController", "structure"]

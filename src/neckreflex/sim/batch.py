@@ -1,0 +1,533 @@
+"""Many runs at once: the step loop of :func:`neckreflex.sim.loop.simulate` for B runs in lock-step.
+
+:func:`simulate` (``sim/loop.py``) is the readable reference of one run: any plant, any
+controller. This module is the fast path the package's own runs take (``run_scenario``, the
+study, sweeps, sensitivity, calibration): the same timeline, the same calls in the same order,
+for B runs of the package :class:`~neckreflex.model.plant.Plant` and
+:class:`~neckreflex.control.ReflexController` at once:
+
+* the plants step together (:class:`neckreflex.model.batch.PlantBatch`: the Hill law, passive
+  joints and implicit assembly over (B, n) arrays, one MuJoCo step per run);
+* the controllers step together (:class:`neckreflex.control.batch.BatchReflexController`);
+* each run keeps its own duration, loading, support phase, MLF arming and recording; when it
+  finishes, its slot takes the next run, so runs of different lengths finish independently.
+
+A run's result does not depend on the batch it ran in, nor on B: every row of every batched
+operation is the single run's operation on that run's numbers (elementwise numpy, one BLAS
+product per matrix, one MuJoCo call per run), so results are bit for bit those of B = 1 whatever
+else is in the batch. With the numpy kernels they are also bit for bit those of the reference
+loop :func:`simulate`; the compiled kernels (``kernels="numba"``) differ from numpy only by the
+round-off of their own elementary functions (docs/architecture.md, "Fast paths"; both tested in
+tests/test_batch_engine.py).
+
+Runs batch together when their controllers share a structure (mode, delays, output, tone rule:
+``control.batch.structure``) and their plants a time step; :func:`simulate_many` groups them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time as _time
+from dataclasses import dataclass, field
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from neckreflex.sim.loop import RECORDED_BODIES, SUPPORT_CACHE_SIZE, SimResult, SimulationDiverged
+
+#: default lock-step batch size (runs per worker stepped together); override with batch_size
+DEFAULT_BATCH_SIZE = 8
+
+
+@dataclass
+class Job:
+    """One run: what :func:`simulate` takes, with the plant given by its options.
+
+    ``controller`` is a :class:`ReflexController` (constructed, not yet reset); ``plant_options``
+    a :class:`PlantOptions` (``None``: the defaults). ``progress(t)`` is called at every recorded
+    sample, as in :func:`simulate`."""
+
+    controller: object
+    loading: object
+    duration_s: float
+    support_s: float = 0.0
+    record_dt_s: float = 1e-3
+    plant_options: object = None
+    max_head_displacement_m: float = 0.4
+    progress: Callable[[float], None] | None = None
+
+
+class PlantPool:
+    """Plants of this process by (dt, options): a run takes one, gives it back when it ends
+    (each run of a batch needs its own: gravity, damping and state are per run)."""
+
+    def __init__(self, factory: Callable | None = None, keep_per_key: int = 2 * DEFAULT_BATCH_SIZE + 2,
+                 keep_keys: int = 4):
+        self._factory = factory
+        self._free: dict = {}
+        self.keep_per_key, self.keep_keys = keep_per_key, keep_keys
+
+    def _make(self, dt, options):
+        if self._factory is not None:
+            return self._factory(dt, options)
+        from neckreflex.model.plant import Plant
+
+        return Plant(dt=dt, options=options)
+
+    def take(self, dt: float, options):
+        key = (round(float(dt), 12), options)
+        free = self._free.pop(key, [])
+        self._free[key] = free  # most recently used last
+        while len(self._free) > self.keep_keys:
+            self._free.pop(next(iter(self._free)))
+        return free.pop() if free else self._make(dt, options)
+
+    def give(self, dt: float, options, plant) -> None:
+        key = (round(float(dt), 12), options)
+        free = self._free.setdefault(key, [])
+        if len(free) < self.keep_per_key:
+            free.append(plant)
+
+
+_POOL = PlantPool()
+_SUPPORT_CACHE: dict = {}
+
+
+def default_kernels() -> str:
+    """``"numba"`` where numba imports, else ``"numpy"``; ``NECKREFLEX_KERNELS`` overrides."""
+    want = os.environ.get("NECKREFLEX_KERNELS", "").strip().lower()
+    if want in ("numpy", "numba"):
+        return want
+    from neckreflex.model import kernels
+
+    return "numba" if kernels.available() else "numpy"
+
+
+@dataclass
+class _Run:
+    index: int
+    job: Job
+    plant: object
+    ctl: object
+    dt: float
+    n_steps: int
+    n_support: int
+    stride: int
+    arm_k: int | None
+    onset_kw: dict
+    alpha_onset: float | None
+    constant: bool
+    g_j211: np.ndarray  # (n_steps + 1, 3) the field at every step (J211), or (1, 3) if constant
+    support_key: tuple | None = None
+    fingerprint: str | None = None
+    support_restored: bool = False
+    g0: int = -1  # the batch step at which this run's loading onset (k = 0) happened
+    r: int = 0  # records written
+    k_flushed: int = 0  # steps k <= this are in the record arrays
+    head0: np.ndarray | None = None
+    wall: float = 0.0
+    rec: dict = field(default_factory=dict)
+
+
+def _field_table(loading, n_steps: int, dt: float) -> np.ndarray:
+    """loading.field(k·dt) for k = 0..n_steps (J211), as the reference loop evaluates it."""
+    if bool(getattr(loading, "constant", False)):
+        return np.asarray(loading.field(0.0), dtype=float).reshape(1, 3)
+    table = getattr(loading, "field_table", None)
+    if table is not None:
+        return np.asarray(table(n_steps, dt), dtype=float).reshape(n_steps + 1, 3)
+    return np.array([np.asarray(loading.field(k * dt), dtype=float) for k in range(n_steps + 1)])
+
+
+#: batch steps a record ring holds before it is copied into the runs' own arrays
+RING = 32
+
+
+class _Engine:
+    """One group of runs (one controller structure and dt) through B slots.
+
+    Timeline per slot, as in :func:`simulate`: join (reset, tone, support phase or its cached
+    end state), onset (k = 0: controller reset, first sample), then one batch step per k until
+    k = n_steps. Every batch step writes every slot's recorded quantities into a ring of
+    :data:`RING` steps; each run takes its samples (k a multiple of its stride) from the ring
+    every RING steps and when it ends, and checks them as the reference loop checks each
+    sample (finite head, head displacement, finite activations)."""
+
+    def __init__(self, jobs: list[tuple[int, Job]], batch_size: int, kernels: str, pool: PlantPool,
+                 support_cache: dict):
+        from neckreflex.control.batch import BatchReflexController
+        from neckreflex.model.batch import PlantBatch
+        from neckreflex.model.builder import WORLD_TO_J211
+
+        self.pending = list(jobs)
+        self.pending.reverse()  # pop() takes them in order
+        self.B = B = max(1, min(int(batch_size), len(jobs)))
+        self.kernels, self.pool, self.cache = kernels, pool, support_cache
+        first = jobs[0][1]
+        self.dt = float(first.controller.dt)
+        template = pool.take(self.dt, first.plant_options)
+        self.frame_names = RECORDED_BODIES + ("torso",)
+        self.pb = pb = PlantBatch(template, B, kernels=kernels, frame_bodies=self.frame_names)
+        pool.give(self.dt, first.plant_options, template)
+        self.bc = BatchReflexController(first.controller, B)
+        self.slots: list[_Run | None] = [None] * B
+        self._W = WORLD_TO_J211
+        self._t1 = template.info.t1_world
+        self.g = 0  # batch steps taken
+        self.events: dict[int, list] = {}  # batch step -> [(kind, slot)]
+        self.support: set[int] = set()
+        self.main = np.zeros(B, dtype=bool)
+        self._main_col = self.main[:, None]
+        n = pb.n_parts
+        self.ring = {"head": np.zeros((RING, B, 3)), "x": np.zeros((RING, B) + pb.XM.shape[1:]),
+                     "anchor": np.zeros((RING, B) + pb.XA.shape[1:]), "theta": np.zeros((RING, B)),
+                     "alpha": np.zeros((RING, B)), "uK": np.zeros((RING, B)), "a": np.zeros((RING, B, n)),
+                     "q": np.zeros((RING, B, pb.nv))}
+
+    def _at(self, step: int, kind: str, i: int) -> None:
+        self.events.setdefault(step, []).append((kind, i, self.slots[i]))
+
+    # -- a run's start, onset and end (the reference loop's code, per run) ---------------------
+    def _join(self, i: int, index: int, job: Job):
+        """Start ``job`` in slot i (reset, tone, support or its cached end state, onset)."""
+        w0 = _time.perf_counter()
+        ctl, loading, dt = job.controller, job.loading, self.dt
+        duration_s, support_s = job.duration_s, job.support_s
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise ValueError(f"duration_s must be > 0, got {duration_s}")
+        if not (math.isfinite(support_s) and support_s >= 0):
+            raise ValueError(f"support_s must be >= 0, got {support_s}")
+        if abs(float(ctl.dt) - dt) > 1e-15:
+            raise ValueError("every run of a batch needs the same time step")
+        n_steps = int(round(duration_s / dt))
+        n_support = int(round(support_s / dt))
+        stride = max(1, int(round(job.record_dt_s / dt)))
+        onset = getattr(loading, "dynamic_onset_s", 0.0)
+        if onset is not None and not math.isfinite(onset):
+            raise ValueError(f"loading dynamic_onset_s must be finite or None, got {onset}")
+        arm_k = None if onset is None else max(0, math.ceil(onset / dt - 1e-9))
+        plant = self.pool.take(dt, job.plant_options)
+        try:
+            plant.reset()
+            plant.set_head_support(False)
+            tone_field = getattr(loading, "tone_field", None)
+            alpha_onset = None
+            if tone_field is not None:
+                from neckreflex.control.controller import gravity_opposing_alpha_deg
+
+                alpha_onset = gravity_opposing_alpha_deg(plant.head_neck_vector(), tone_field)
+            onset_kw = {} if alpha_onset is None else {"alpha_onset_deg": alpha_onset}
+            tone = np.array(ctl.reset(-n_support * dt, plant.head_neck_vector(), plant.part_lengths(),
+                                      **onset_kw), dtype=float)
+            g_j211 = _field_table(loading, n_steps, dt)
+            constant = g_j211.shape[0] == 1
+            plant.set_gravity(g_j211[0] if constant else loading.field(0.0))
+            run = _Run(index, job, plant, ctl, dt, n_steps, n_support, stride, arm_k, onset_kw, alpha_onset,
+                       constant, g_j211)
+            support_left = 0
+            if n_support:
+                fp = plant.fingerprint()
+                key = (self.kernels, n_support, np.asarray(loading.field(0.0), dtype=float).tobytes(),
+                       tone.tobytes(), fp)
+                run.support_key, run.fingerprint = key, fp
+                snap = self.cache.get(key)
+                if snap is not None:
+                    plant.restore(snap, fingerprint=fp)
+                    run.support_restored = True
+                else:
+                    plant.set_head_support(True)
+                    plant.set_activations(tone)
+                    support_left = n_support
+        except BaseException:
+            self.pool.give(dt, job.plant_options, plant)
+            raise
+        self.slots[i] = run
+        run.wall += _time.perf_counter() - w0
+        if support_left:
+            self.pb.attach(i, plant)
+            self.support.add(i)
+            self._at(self.g + support_left, "onset", i)
+            return None
+        return self._onset(i, run, attached=False)
+
+    def _onset(self, i: int, run: _Run, attached: bool):
+        w0 = _time.perf_counter()
+        plant, ctl = run.plant, run.ctl
+        if attached:
+            self.pb.release(i)
+            self.support.discard(i)
+        if run.n_support:
+            if not run.support_restored:
+                if len(self.cache) >= SUPPORT_CACHE_SIZE:
+                    self.cache.pop(next(iter(self.cache)))
+                self.cache[run.support_key] = plant.snapshot(fingerprint=run.fingerprint)
+            plant.set_head_support(False)
+        a = ctl.reset(0.0, plant.head_neck_vector(), plant.part_lengths(), mlf_armed=run.arm_k == 0,
+                      **run.onset_kw)
+        run.head0 = plant.head_cg().copy()
+        n_rec = run.n_steps // run.stride + 1
+        x0, anc0 = plant.body_frames_raw(self.frame_names)
+        run.rec = {
+            "head": np.empty((n_rec, 3)), "x": np.empty((n_rec,) + np.shape(x0)),
+            "anchor": np.empty((n_rec,) + np.shape(anc0)), "theta": np.empty(n_rec), "alpha": np.empty(n_rec),
+            "uK": np.empty(n_rec), "a": np.empty((n_rec, len(a))), "q": np.empty((n_rec, plant.model.nq)),
+        }
+        # iteration k = 0 of the reference loop: the first sample; then a acts over [0, dt)
+        rec = run.rec
+        rec["head"][0] = plant.head_cg()
+        plant.body_frames_raw(self.frame_names, rec["x"][0], rec["anchor"][0])
+        rec["theta"][0], rec["alpha"][0], rec["uK"][0] = ctl.theta_rad, ctl.alpha_deg, ctl.u_K
+        rec["a"][0] = a
+        rec["q"][0] = plant.joint_coordinates().ravel()
+        run.r = 1
+        run.k_flushed = 0
+        self._check_samples(run, 0, 1)
+        if run.job.progress is not None:
+            run.job.progress(0.0)
+        run.wall += _time.perf_counter() - w0
+        if run.n_steps == 0:
+            return self._finish(i, run, attached=False)
+        self.bc.reset_row(i, ctl)
+        plant.set_activations(a)
+        self.pb.attach(i, plant)
+        if not run.constant:
+            self.pb.set_gravity_table(i, run.g_j211[1:] @ self._W.T, 0)  # signed permutation: exact
+        run.g0 = self.g
+        self.main[i] = True
+        if run.arm_k is not None and 0 < run.arm_k <= run.n_steps:
+            self._at(self.g + run.arm_k, "arm", i)
+        self._at(self.g + run.n_steps, "finish", i)
+        return None
+
+    def _check_samples(self, run: _Run, r0: int, r1: int) -> None:
+        """The reference loop's checks of samples r0..r1-1 (in time order)."""
+        rec, lim = run.rec, run.job.max_head_displacement_m
+        for r in range(r0, r1):
+            t = r * run.stride * run.dt
+            head = rec["head"][r]
+            if not math.isfinite(head[0] + head[1] + head[2]):
+                raise SimulationDiverged(f"simulation diverged at t = {t * 1e3:.1f} ms: head CG position is not finite")
+            disp = float(np.linalg.norm(head - run.head0))
+            if disp > lim:
+                raise SimulationDiverged(
+                    f"simulation diverged at t = {t * 1e3:.1f} ms: head CG displacement "
+                    f"{disp * 1e3:.0f} mm exceeds {lim * 1e3:.0f} mm")
+            if not math.isfinite(np.sum(rec["a"][r])):
+                raise SimulationDiverged(f"simulation diverged at t = {t * 1e3:.1f} ms: activations is not finite")
+
+    def _flush(self, i: int, run: _Run, k_now: int) -> None:
+        """Copy run i's samples with k_flushed < k <= k_now from the ring (and check them)."""
+        s = run.stride
+        k1 = (run.k_flushed // s + 1) * s  # the first sample not yet taken
+        if k1 > k_now:
+            run.k_flushed = k_now
+            return
+        ks = np.arange(k1, k_now + 1, s)
+        slots = (run.g0 + ks - 1) % RING  # sample k was written at batch step g0 + k (ring index g - 1)
+        r0, r1 = run.r, run.r + ks.size
+        ring, rec = self.ring, run.rec
+        for name in ("x", "anchor", "theta", "alpha", "uK", "a", "q"):
+            rec[name][r0:r1] = ring[name][slots, i]
+        hw = ring["head"][slots, i]
+        rec["head"][r0:r1] = (hw - self._t1) @ self._W.T  # Plant.head_cg; signed permutation: exact
+        run.r, run.k_flushed = r1, k_now
+        self._check_samples(run, r0, r1)
+        if run.job.progress is not None:
+            for k in ks.tolist():
+                run.job.progress(k * run.dt)
+
+    def _finish(self, i: int, run: _Run, attached: bool):
+        w0 = _time.perf_counter()
+        if attached:
+            self.pb.release(i)
+        self.main[i] = False
+        self.slots[i] = None
+        plant, r, rec = run.plant, run.r, run.rec
+        names = RECORDED_BODIES
+        try:
+            R_all, p_all = plant.frames_from_raw(self.frame_names, rec["x"][:r], rec["anchor"][:r])
+            n_parts = rec["a"].shape[1]
+            g = run.g_j211
+            ks = np.arange(0, run.n_steps + 1, run.stride)[:r]
+            rec_g = np.repeat(g, r, axis=0) if run.constant else g[ks]
+            res = SimResult(
+                time_s=np.array([round(k * run.dt, 9) for k in ks.tolist()]), head_cg_m=rec["head"][:r],
+                body_R={b: R_all[:, j] for j, b in enumerate(names)},
+                body_pos_m={b: p_all[:, j] for j, b in enumerate(self.frame_names)},
+                theta_rad=rec["theta"][:r], alpha_deg=rec["alpha"][:r], u_K=rec["uK"][:r],
+                activations=rec["a"][:r], gravity_m_s2=rec_g, qpos=rec["q"][:r],
+                part_names=tuple(getattr(getattr(plant, "parts", None), "names", ()))
+                or tuple(f"part_{j}" for j in range(n_parts)),
+                dt_s=run.dt, support_s=run.n_support * run.dt, wall_s=0.0,
+                meta={"alpha_onset_deg": getattr(getattr(run.ctl, "state", None), "alpha_onset_deg", run.alpha_onset),
+                      "support_restored": run.support_restored,
+                      "mlf_arming_time_s": None if run.arm_k is None or run.arm_k > run.n_steps
+                      else round(run.arm_k * run.dt, 9)},
+            )
+        finally:
+            self.pool.give(run.dt, run.job.plant_options, plant)
+        res.wall_s = run.wall + (_time.perf_counter() - w0)
+        return res
+
+    def _drop(self, i: int, run: _Run, attached: bool) -> None:
+        """A run that failed: free its slot and plant (its pending events are ignored)."""
+        if attached:
+            self.pb.release(i)
+        self.support.discard(i)
+        self.main[i] = False
+        self.slots[i] = None
+        self.pool.give(run.dt, run.job.plant_options, run.plant)
+
+    # -- the lock-step loop ----------------------------------------------------------------------
+    def run(self) -> Iterator[tuple[int, object]]:
+        pb, bc, slots, ring = self.pb, self.bc, self.slots, self.ring
+        while True:
+            for i in range(self.B):  # fill free slots
+                while slots[i] is None and self.pending:
+                    index, job = self.pending.pop()
+                    try:
+                        out = self._join(i, index, job)
+                    except Exception as exc:  # noqa: BLE001 - this run's failure, not the batch's
+                        if slots[i] is not None:
+                            self._drop(i, slots[i], attached=i in self.support or bool(self.main[i]))
+                        yield index, exc
+                        continue
+                    if out is not None:
+                        yield index, out
+            active = [i for i in range(self.B) if slots[i] is not None]
+            if not active:
+                return
+            w0 = _time.perf_counter()
+            pb.step(active)  # batch step g: every active run advances one dt
+            self.g += 1
+            g = self.g
+            done = []
+            for i in active:
+                if pb.error[i] is not None:  # the plant's own divergence check, at this run's step
+                    done.append((slots[i].index, self._plant_failed(i, slots[i], pb.error[i], g)))
+            events = self.events.pop(g, ())
+            for kind, i, run in events:  # MLF arming: before the controller step of that k
+                if kind == "arm" and slots[i] is run:
+                    run.ctl.arm_mlf(run.arm_k * run.dt, pb.L_parts[i].copy())
+                    bc.arm_row(i, run.ctl)
+            A = bc.step(pb.H, pb.L_parts, pb.V_parts)  # every row; the main rows' results are used
+            np.copyto(pb.activations, A, where=self._main_col)
+            c = (g - 1) % RING
+            ring["head"][c] = pb.head_world
+            ring["x"][c] = pb.XM
+            ring["anchor"][c] = pb.XA
+            ring["theta"][c] = bc.theta_rad
+            ring["alpha"][c] = bc.alpha_deg
+            ring["uK"][c] = bc.u_K
+            ring["a"][c] = A
+            ring["q"][c] = pb._Q
+            share = (_time.perf_counter() - w0) / len(active)
+            for i in active:
+                if slots[i] is not None:
+                    slots[i].wall += share
+            if g % RING == 0:
+                for i in active:
+                    run = slots[i]
+                    if run is not None and self.main[i]:
+                        try:
+                            self._flush(i, run, g - run.g0)
+                        except SimulationDiverged as exc:
+                            self._drop(i, run, attached=True)
+                            done.append((run.index, exc))
+            for kind, i, run in events:  # support phases and runs that end with this step
+                if slots[i] is not run or kind == "arm":
+                    continue
+                try:
+                    if kind == "onset":
+                        out = self._onset(i, run, attached=True)
+                        if out is not None:
+                            done.append((run.index, out))
+                    else:  # finish
+                        self._flush(i, run, run.n_steps)
+                        done.append((run.index, self._finish(i, run, attached=True)))
+                except Exception as exc:  # noqa: BLE001 - this run's failure
+                    if slots[i] is run:
+                        self._drop(i, run, attached=pb._rows[i] is not None)
+                    done.append((run.index, exc))
+            yield from done
+
+    def _plant_failed(self, i: int, run: _Run, err: str, g: int) -> Exception:
+        """The exception the reference loop raises for a plant step that failed at batch step g."""
+        if i in self.support:  # the support phase: the plant's own error
+            from neckreflex.model.plant import PlantDivergedError
+
+            exc: Exception = PlantDivergedError(err)
+        else:
+            k = g - 1 - run.g0  # the iteration whose plant step failed
+            try:
+                self._flush(i, run, k)  # an earlier sample may fail first, as it would there
+                exc = SimulationDiverged(f"simulation diverged at t = {k * run.dt * 1e3:.1f} ms: {err}")
+            except SimulationDiverged as e:
+                exc = e
+        self._drop(i, run, attached=True)
+        return exc
+
+
+def simulate_many(jobs: Sequence[Job], *, batch_size: int | None = None, kernels: str | None = None,
+                  pool: PlantPool | None = None, support_cache: dict | None = None) -> Iterator[tuple[int, object]]:
+    """Run ``jobs`` in lock-step batches; yield ``(index, SimResult)`` as each run finishes, or
+    ``(index, exception)`` for a run that failed (:class:`SimulationDiverged`, bad input).
+
+    Runs are grouped by controller structure and time step; each group runs in batches of
+    ``batch_size`` (default :data:`DEFAULT_BATCH_SIZE`, at most the group's size). ``kernels``:
+    ``"numpy"`` or ``"numba"`` (default :func:`default_kernels`). Plants come from ``pool``
+    (default: this process's), head-support end states from ``support_cache`` (default: this
+    process's; a phase met before is restored, not simulated, as in :func:`simulate`)."""
+    from neckreflex.control.batch import structure
+
+    kernels = kernels or default_kernels()
+    B = DEFAULT_BATCH_SIZE if batch_size is None else int(batch_size)
+    if B < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    pool = pool or _POOL
+    cache = _SUPPORT_CACHE if support_cache is None else support_cache
+    groups: dict = {}
+    for index, job in enumerate(jobs):
+        groups.setdefault(structure(job.controller), []).append((index, job))
+    for group in groups.values():
+        yield from _Engine(group, B, kernels, pool, cache).run()
+
+
+def warm_up(dt: float = 5e-4, kernels: str | None = None) -> None:
+    """Load (or, the first time after installation, compile) the batch engine's kernels and warm
+    this process's plant pool with a run of a few steps."""
+    from neckreflex.control import ControllerConfig, ReflexController
+    from neckreflex.sim.loading import TransverseGravity
+
+    ctl = ReflexController(ControllerConfig(mode="KMLF"), dt=dt)
+    for _, res in simulate_many([Job(ctl, TransverseGravity(0.0), 4 * dt)], batch_size=1, kernels=kernels,
+                                support_cache={}):
+        if isinstance(res, BaseException):
+            raise res
+
+
+def bare_step_s(dt: float = 5e-4, n_steps: int = 200, repeats: int = 5) -> float:
+    """The machine's bare physics step: ``mj_step`` of the package model as built (MuJoCo's
+    implicitfast, constant controls, no plant code), s per step, median of ``repeats`` runs of
+    ``n_steps`` from the neutral posture. The yardstick of benchmarks/bench_sweep.py and of a
+    sweep's ``step_cost`` (sweep.json)."""
+    import mujoco
+
+    from neckreflex.model.builder import build_model
+
+    m, info = build_model(dt=dt)
+    d = mujoco.MjData(m)
+    times = []
+    for _ in range(repeats):
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = info.q0
+        d.ctrl[:] = -1.0  # a constant 1 N pull in every muscle element
+        t0 = _time.perf_counter()
+        for _ in range(n_steps):
+            mujoco.mj_step(m, d)
+        times.append((_time.perf_counter() - t0) / n_steps)
+    return float(np.median(times))
+
+
+__all__ = ["Job", "PlantPool", "simulate_many", "default_kernels", "warm_up", "bare_step_s", "DEFAULT_BATCH_SIZE"]
