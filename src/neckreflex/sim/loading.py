@@ -144,6 +144,15 @@ class TorsoPulse:
             a = np.array([np.interp(t, ts, self.accel[:, k]) for k in range(3)])
         return np.asarray(self.gravity, dtype=float) - a
 
+    def field_table(self, n_steps: int, dt: float) -> np.ndarray:
+        """``field(k * dt)`` for k = 0..n_steps, (n_steps + 1, 3): the same values, computed at
+        once (np.interp evaluates every point as the scalar call does; tests hold them equal)."""
+        t = np.arange(n_steps + 1) * dt
+        ts = self.time_s
+        a = np.stack([np.interp(t, ts, self.accel[:, k]) for k in range(3)], axis=1)
+        a[(t < ts[0]) | (t > ts[-1])] = 0.0
+        return np.asarray(self.gravity, dtype=float) - a
+
     @property
     def end_s(self) -> float:
         return float(self.time_s[-1])

@@ -1,0 +1,274 @@
+"""The lock-step batch engine (sim/batch.py) against the reference loop (sim/loop.py).
+
+* numpy kernels: every run of a batch equals the reference run bit for bit;
+* any kernels: a run's result does not depend on the batch it ran in (B, order, neighbours);
+* compiled kernels: equal to the reference within the documented round-off bound
+  (docs/architecture.md, "Fast paths": ROUNDOFF_BOUND below), for a head drop, an upright run
+  and a pulse run (plus a run of another mode and length in the same batch).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from neckreflex.control import ControllerConfig, ReflexController
+from neckreflex.experiments.runner import run_scenario, run_scenarios
+from neckreflex.experiments.scenario import Scenario
+from neckreflex.model import kernels
+from neckreflex.model.plant import Plant
+from neckreflex.sim.batch import Job, PlantPool, simulate_many
+from neckreflex.sim.loading import TransverseGravity, half_sine_pulse_csv
+from neckreflex.sim.loop import SimulationDiverged, simulate
+
+#: The documented bound between the compiled kernels and the reference (docs/architecture.md,
+#: "Fast paths"): largest absolute difference of each recorded series over a run.
+ROUNDOFF_BOUND = {"head_cg_m": 1e-12, "body_pos_m": 1e-12, "body_R": 1e-11, "qpos": 1e-11, "theta_rad": 1e-11,
+                  "activations": 1e-10, "u_K": 1e-10, "alpha_deg": 1e-8}
+
+needs_numba = pytest.mark.skipif(not kernels.available(), reason="numba is not installed")
+
+
+@pytest.fixture(scope="module")
+def scenarios(tmp_path_factory):
+    pulse = tmp_path_factory.mktemp("pulse") / "pulse.csv"
+    pulse.write_text(half_sine_pulse_csv(0.3, 0.02, 0.05, end_record_s=0.3))
+    return [
+        Scenario(name="drop", mode="KMLF", direction_deg=45.0, duration_s=0.12, support_s=0.02),
+        Scenario(name="upright", mode="KMLF", posture="upright", duration_s=0.15),
+        Scenario(name="pulse", mode="KMLF", posture="upright", duration_s=0.15, pulse_file=str(pulse),
+                 preset="calibrated"),
+        Scenario(name="drop_kf", mode="KMLF", direction_deg=-135.0, duration_s=0.07, support_s=0.01,
+                 controller={"k_theta": 2.0}, plant={"intervertebral_damping_scale": 0.5}),
+    ]
+
+
+@pytest.fixture(scope="module")
+def reference(scenarios):
+    # a fresh plant per run: nothing carried over between them
+    from neckreflex.experiments.runner import plant_options
+
+    return [run_scenario(s, plant=Plant(dt=s.dt_s, options=plant_options(s))).result for s in scenarios]
+
+
+def _batch(scenarios, B, kernels_name):
+    out = dict(run_scenarios(scenarios, batch_size=B, kernels=kernels_name))
+    for n, o in out.items():
+        if isinstance(o, BaseException):
+            raise o
+    return [out[n].result for n in range(len(scenarios))]
+
+
+SERIES = ("time_s", "head_cg_m", "theta_rad", "alpha_deg", "u_K", "activations", "gravity_m_s2", "qpos")
+
+
+def _assert_identical(a, b, what):
+    for f in SERIES:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{what}: {f}")
+    for d in ("body_R", "body_pos_m"):
+        assert getattr(a, d).keys() == getattr(b, d).keys()
+        for k in getattr(a, d):
+            np.testing.assert_array_equal(getattr(a, d)[k], getattr(b, d)[k], err_msg=f"{what}: {d}[{k}]")
+    assert {k: a.meta[k] for k in ("alpha_onset_deg", "mlf_arming_time_s")} == \
+        {k: b.meta[k] for k in ("alpha_onset_deg", "mlf_arming_time_s")}
+    assert a.support_s == b.support_s and a.dt_s == b.dt_s and a.part_names == b.part_names
+
+
+def _max_diff(a, b, f):
+    if f in ("body_R", "body_pos_m"):
+        return max(float(np.max(np.abs(getattr(a, f)[k] - getattr(b, f)[k]))) for k in getattr(a, f))
+    x, y = getattr(a, f), getattr(b, f)
+    if f == "alpha_deg":  # an angle: compare on the circle
+        return float(np.max(np.abs((x - y + 180.0) % 360.0 - 180.0)))
+    return float(np.max(np.abs(x - y)))
+
+
+def test_numpy_kernels_equal_the_reference_bit_for_bit(scenarios, reference):
+    """Head drop, upright, pulse and a fourth run of another length in one batch of 3 (the fourth
+    takes the slot of the first to finish): each equals its reference run exactly."""
+    for ref, got, s in zip(reference, _batch(scenarios, 3, "numpy"), scenarios):
+        _assert_identical(ref, got, s.name)
+
+
+@pytest.mark.parametrize("kernels_name", ["numpy", pytest.param("numba", marks=needs_numba)])
+def test_a_run_does_not_depend_on_its_batch(scenarios, kernels_name):
+    alone = [_batch([s], 1, kernels_name)[0] for s in scenarios]
+    together = _batch(scenarios, 4, kernels_name)
+    order = [2, 0, 3, 1]
+    shuffled = _batch([scenarios[i] for i in order], 2, kernels_name)
+    for i, s in enumerate(scenarios):
+        _assert_identical(alone[i], together[i], f"{s.name}: alone vs batch of 4")
+        _assert_identical(alone[i], shuffled[order.index(i)], f"{s.name}: alone vs another batch of 2")
+
+
+@needs_numba
+def test_compiled_kernels_equal_the_reference_within_the_bound(scenarios, reference):
+    for ref, got, s in zip(reference, _batch(scenarios, 4, "numba"), scenarios):
+        np.testing.assert_array_equal(ref.time_s, got.time_s)
+        np.testing.assert_array_equal(ref.gravity_m_s2, got.gravity_m_s2)
+        assert ref.meta["mlf_arming_time_s"] == got.meta["mlf_arming_time_s"]
+        for f, bound in ROUNDOFF_BOUND.items():
+            d = _max_diff(ref, got, f)
+            assert d <= bound, f"{s.name}: {f} differs by {d:.3g} > {bound:g}"
+
+
+def test_support_phase_restored_from_the_cache_equals_simulated():
+    cfg = ControllerConfig(mode="KMLF")
+    jobs = [Job(ReflexController(cfg, 5e-4), TransverseGravity(90.0), 0.03, support_s=0.02) for _ in range(2)]
+    cache = {}
+    res = [r for _, r in simulate_many(jobs, batch_size=1, kernels="numpy", support_cache=cache, pool=PlantPool())]
+    assert [r.meta["support_restored"] for r in res] == [False, True]
+    _assert_identical(res[0], res[1], "restored support phase")
+
+
+class _NanAfter(TransverseGravity):
+    """1 g along 0°, then a NaN field after 10 ms (a state that diverges)."""
+
+    constant = False
+
+    def field(self, t):
+        return super().field(t) * (np.nan if t > 0.01 else 1.0)
+
+
+@pytest.mark.filterwarnings("ignore:MuJoCo:RuntimeWarning")
+@pytest.mark.parametrize("case", ["displacement", "nan"])
+def test_divergence_is_reported_as_the_reference_reports_it(case):
+    cfg = ControllerConfig(mode="KMLF")
+    if case == "displacement":
+        loading, kw = TransverseGravity(0.0), {"max_head_displacement_m": 0.002}
+    else:
+        loading, kw = _NanAfter(0.0), {}
+    with pytest.raises(Exception) as ref:
+        simulate(Plant(), ReflexController(cfg, 5e-4), loading, 0.1, support_s=0.01, **kw)
+    (_, got), = simulate_many([Job(ReflexController(cfg, 5e-4), loading, 0.1, support_s=0.01, **kw)],
+                              kernels="numpy", support_cache={}, pool=PlantPool())
+    assert isinstance(ref.value, SimulationDiverged)
+    assert type(got) is type(ref.value) and str(got) == str(ref.value)
+
+
+def test_block_rows_equal_single_rows():
+    """A sweep row does not depend on the block it ran in (timing columns aside)."""
+    from neckreflex.studies.core import evaluate, evaluate_block, resolve, run_id
+
+    tasks = []
+    for k, phi in ((1.0, 0.0), (1.6, 90.0), (2.2, 180.0)):
+        params = {"controller.k_theta": k}
+        scn = resolve({"name": "d", "mode": "KMLF", "direction_deg": phi, "duration_s": 0.05, "support_s": 0.01},
+                      params, "reference")
+        tasks.append({"run_id": run_id(scn, params), "base": "d", "params": params, "scenario": scn})
+    block = evaluate_block(tasks, batch_size=2)
+    # timing, and the steps simulated (a head-support phase met before is restored, not simulated)
+    skip = {"wall_s", "sim_wall_s", "sim_steps"}
+    for t, row in zip(tasks, block):
+        single = evaluate(t)
+        assert row["status"] == single["status"] == "ok"
+        assert row.keys() == single.keys()
+        for k in row.keys() - skip:
+            same = row[k] == single[k] or (isinstance(row[k], float) and math.isnan(row[k]) and math.isnan(single[k]))
+            assert same, (k, row[k], single[k])
+
+
+def test_pulse_field_table_equals_the_field_at_every_step():
+    from neckreflex.sim.loading import read_pulse_csv, robustness_pulse_path
+
+    p = read_pulse_csv(robustness_pulse_path())
+    for dt in (5e-4, 1e-3, 3e-4):
+        n = int(round(2.2 / dt))
+        np.testing.assert_array_equal(p.field_table(n, dt), np.array([p.field(k * dt) for k in range(n + 1)]))
+
+
+# --- the kernels, one by one ---------------------------------------------------------------------
+
+def _plant_states(n=3, seed=0):
+    rng = np.random.default_rng(seed)
+    p = Plant()
+    L = p.hill.l_ref * (1.0 + 0.25 * rng.standard_normal((n, p.hill.n)))
+    V = p.hill.l_ref * 10.0 * 0.6 * rng.standard_normal((n, p.hill.n))  # some beyond v = -1
+    a = rng.random((n, p.hill.n))
+    q = np.deg2rad(25.0) * rng.standard_normal((n, p.model.nv))  # many beyond the onsets, a few past the cap
+    return p, a, L, V, q
+
+
+def test_row_kernels_equal_the_single_run_laws():
+    from neckreflex.model.hill import HillRows
+    from neckreflex.model.passive import PassiveRows
+
+    p, a, L, V, q = _plant_states()
+    hr, pr = HillRows(3, p.hill.n), PassiveRows(3, p.model.nv)
+    for i in range(3):
+        hr.set_row(i, p.hill)
+        pr.set_row(i, p.passive)
+    F, b = hr.compute(a, L, V)
+    q[1] = 0.01 * np.sign(q[1])  # one row on the linear core
+    mom, dmdq = pr.elastic(q)
+    assert pr.linear.tolist() == [False, True, False]
+    for i in range(3):
+        f1, b1 = p.hill.compute(a[i], L[i], V[i])
+        np.testing.assert_array_equal(F[i], f1)
+        np.testing.assert_array_equal(b[i], b1)
+        m1, d1 = p.passive.elastic(q[i])
+        np.testing.assert_array_equal(mom[i], m1)
+        np.testing.assert_array_equal(dmdq[i], d1)
+
+
+@needs_numba
+def test_compiled_force_laws_equal_numpy_to_an_ulp():
+    """The compiled Hill law and passive joints do numpy's arithmetic in numpy's order; they can
+    differ only where numpy's exp/expm1 are not the C library's (AVX-512 builds): by an ulp."""
+    from neckreflex.model.hill import HillRows
+    from neckreflex.model.passive import PassiveRows
+
+    p, a, L, V, q = _plant_states(seed=1)
+    hr, pr = HillRows(3, p.hill.n), PassiveRows(3, p.model.nv)
+    for i in range(3):
+        hr.set_row(i, p.hill)
+        pr.set_row(i, p.passive)
+    F, b = (x.copy() for x in hr.compute(a, L, V))
+    mom, dmdq = (x.copy() for x in pr.elastic(q))
+    F2, b2 = np.zeros_like(F), np.zeros_like(b)
+    kernels.hill_rows(a, L, V, hr._inv_lref, hr._inv_scale, hr.f_max, hr._slope_scale,
+                      np.ascontiguousarray(hr._damping[:, 0]), F2, b2)
+    m2, d2, lin = np.zeros_like(mom), np.zeros_like(dmdq), np.zeros(3, dtype=bool)
+    kernels.passive_rows(q, pr.q_rest, pr.k, pr._on_min, pr._on, pr._inv_th, pr._amp, m2, d2, lin)
+    libm = all(np.exp(x) == math.exp(x) for x in np.linspace(-40, 12, 997)) and \
+        all(np.expm1(x) == math.expm1(x) for x in np.linspace(0, 12, 997))
+    for x, y in ((F, F2), (b, b2), (mom, m2), (dmdq, d2)):
+        if libm:
+            np.testing.assert_array_equal(x, y)
+        else:  # pragma: no cover - AVX-512 numpy
+            np.testing.assert_allclose(x, y, rtol=4e-16, atol=0)
+    assert lin.tolist() == pr.linear.tolist()
+
+
+@needs_numba
+def test_compiled_implicit_solve_equals_the_plant_step_to_round_off():
+    import mujoco
+
+    p = Plant()
+    p.reset()
+    p.set_gravity([7.0, 7.0, 0.0])
+    p.set_activations(np.full(188, 0.2))
+    for _ in range(30):
+        p.step()
+    m, d = p.model, p.data
+    rng = np.random.default_rng(2)
+    b = rng.random(m.ntendon) * 80.0
+    # the reference: Plant._step_fast's dense assembly and MuJoCo's Cholesky
+    J = np.zeros((m.ntendon, m.nv))
+    mujoco.mju_sparse2dense(J, d.ten_J, m.ten_J_rownnz, m.ten_J_rowadr, m.ten_J_colind)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    A = M + J.T @ (J * (b * p.dt)[:, None])
+    A[np.diag_indices(m.nv)] += m.dof_damping * p.dt
+    f = d.qfrc_smooth + d.qfrc_constraint
+    ref = np.zeros(m.nv)
+    mujoco.mju_cholFactor(A, 0.0)
+    mujoco.mju_cholSolve(ref, A, f)
+    got = np.zeros(m.nv)
+    kernels.implicit_solve(np.array(d.ten_J), np.array(m.ten_J_rownnz), np.array(m.ten_J_rowadr),
+                           np.array(m.ten_J_colind), b, p.dt, M, np.array(m.dof_damping), np.array(d.qfrc_smooth),
+                           np.array(d.qfrc_constraint), got, np.zeros((m.nv, m.nv)), np.zeros((m.ntendon, m.nv)),
+                           np.zeros((m.ntendon, m.nv)))
+    np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.max(np.abs(ref)))
