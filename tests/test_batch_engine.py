@@ -133,8 +133,9 @@ class _NanAfter(TransverseGravity):
 
 
 @pytest.mark.filterwarnings("ignore:MuJoCo:RuntimeWarning")
+@pytest.mark.parametrize("kernels_name", ["numpy", pytest.param("numba", marks=needs_numba)])
 @pytest.mark.parametrize("case", ["displacement", "nan"])
-def test_divergence_is_reported_as_the_reference_reports_it(case):
+def test_divergence_is_reported_as_the_reference_reports_it(case, kernels_name):
     cfg = ControllerConfig(mode="KMLF")
     if case == "displacement":
         loading, kw = TransverseGravity(0.0), {"max_head_displacement_m": 0.002}
@@ -143,7 +144,7 @@ def test_divergence_is_reported_as_the_reference_reports_it(case):
     with pytest.raises(Exception) as ref:
         simulate(Plant(), ReflexController(cfg, 5e-4), loading, 0.1, support_s=0.01, **kw)
     (_, got), = simulate_many([Job(ReflexController(cfg, 5e-4), loading, 0.1, support_s=0.01, **kw)],
-                              kernels="numpy", support_cache={}, pool=PlantPool())
+                              kernels=kernels_name, support_cache={}, pool=PlantPool())
     assert isinstance(ref.value, SimulationDiverged)
     assert type(got) is type(ref.value) and str(got) == str(ref.value)
 
@@ -272,3 +273,22 @@ def test_compiled_implicit_solve_equals_the_plant_step_to_round_off():
                            np.array(d.qfrc_constraint), got, np.zeros((m.nv, m.nv)), np.zeros((m.ntendon, m.nv)),
                            np.zeros((m.ntendon, m.nv)))
     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_packaged_model_copies_equal_a_fresh_compile_and_are_independent():
+    import neckreflex.model.plant as plant_mod
+    from neckreflex.model.builder import build_model
+
+    fresh, _ = build_model(None, dt=5e-4)
+    a, b = Plant(), Plant()  # both copies of this process's compiled model
+    names = [n for n in dir(fresh) if not n.startswith("_") and isinstance(getattr(fresh, n, None), np.ndarray)]
+    plant_mod._PACKAGED.clear()
+    c = Plant()
+    assert a.fingerprint() == c.fingerprint()
+    a.model.opt.gravity[:] = [1.0, 2.0, 3.0]
+    assert not np.any(b.model.opt.gravity) and a.model is not b.model
+    # the plant rewrites the integrator, damping and biases; every other array is the compiler's
+    skip = {"dof_damping", "actuator_biasprm", "eq_data"}
+    for n in names:
+        if n not in skip:
+            np.testing.assert_array_equal(getattr(b.model, n), getattr(fresh, n), err_msg=n)

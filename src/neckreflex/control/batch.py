@@ -72,15 +72,16 @@ class BatchReflexController:
         self._Ed = np.zeros((B, n))
         self._gL = np.zeros((B, n))
         self._gLd = np.zeros((B, n))
-        self._kth = [0.0] * B
-        self._kthd = [0.0] * B
-        self._thr2 = [0.0] * B
+        self._kth = np.zeros(B)
+        self._kthd = np.zeros(B)
+        self._thr2 = np.zeros(B)
         self._tables = [None] * B  # each row's TuningTable (its locate())
-        # per-row state (scalars as Python lists: the kinematics are per row, in math)
-        self._onset = [(1.0, 0.0, 0.0)] * B
-        self.theta_rad = [0.0] * B
-        self.theta_dot = [0.0] * B
-        self.alpha_deg = [0.0] * B
+        # per-row state
+        self._onset = np.tile([1.0, 0.0, 0.0], (B, 1))
+        #: (B,) the recorded kinematics of each row (ReflexController.theta_rad etc.)
+        self.theta_rad = np.zeros(B)
+        self.theta_dot = np.zeros(B)
+        self.alpha_deg = np.zeros(B)
         self._step_index = np.zeros(B, dtype=np.int64)
         self._armed = np.zeros(B, dtype=bool)
         self._L0 = np.zeros((B, n))  # L0 where armed, 0 elsewhere (finite; those rows are zeroed)
@@ -107,11 +108,14 @@ class BatchReflexController:
         self._mask = np.zeros((B, n), dtype=bool)
         self._a = np.zeros((B, n))
         self._zeros = np.zeros((B, n))
+        self._zeros_B = np.zeros(B)
         self._ones = np.ones((B, n))
         self._rows = np.arange(B)
         self._idx = np.zeros(B, dtype=np.intp)
         self._frac = np.zeros((B, 1))
         self._uk = np.zeros((B, 1))
+        self._pos = np.zeros(3, dtype=np.int64)  # pos_K, pos_ML, pos_alpha for the compiled step
+        self._out_sel = OUTPUTS_INDEX[self._src]
 
     # -- rows ------------------------------------------------------------------------------------
     def _check(self, ctl: ReflexController) -> None:
@@ -172,7 +176,7 @@ class BatchReflexController:
     @property
     def u_K(self) -> np.ndarray:
         """(B,) delayed KF signal u_K(t - T_K) of each row (zeros if KF is off)."""
-        return self._ring_uK[self._pos_K] if self._use_K else self._zeros[:, 0]
+        return self._ring_uK[self._pos_K] if self._use_K else self._zeros_B
 
     def activation_row(self, i: int) -> np.ndarray:
         return self._a[i]
@@ -185,12 +189,20 @@ class BatchReflexController:
             idx[r] = i
             frac[r, 0] = f
 
-    def step(self, H, L, V) -> np.ndarray:
-        """Advance every row one dt: H (B, 3), L (B, n), V (B, n) -> activations (B, n)."""
+    def step(self, H, L, V, *, compiled: bool | None = None) -> np.ndarray:
+        """Advance every row one dt: H (B, 3), L (B, n), V (B, n) -> activations (B, n).
+
+        ``compiled`` (default: where numba imports): the same operations in one compiled call
+        (``_step_rows``) instead of numpy calls and a Python loop; the results are the same bit
+        for bit (libm's atan2/fmod/sqrt in both; tests/test_control_batch.py)."""
+        if compiled is None:
+            compiled = _step_rows is not None
+        if compiled:
+            return self._step_compiled(H, L, V)
         dt = self.dt
         atan2, sqrt, degrees = math.atan2, math.sqrt, math.degrees
-        theta_l, thetad_l, alpha_l = self.theta_rad, self.theta_dot, self.alpha_deg
-        onset, kth, kthd, thr2 = self._onset, self._kth, self._kthd, self._thr2
+        theta_l, thetad_l, alpha_l = self.theta_rad.tolist(), self.theta_dot.tolist(), self.alpha_deg.tolist()
+        onset, kth, kthd, thr2 = self._onset.tolist(), self._kth.tolist(), self._kthd.tolist(), self._thr2.tolist()
         uk = self._uk
         # Kinematics per row, exactly ReflexController.step's scalar code.
         for r, (hx, hy, hz) in enumerate(H.tolist()):
@@ -209,6 +221,9 @@ class BatchReflexController:
             thetad_l[r] = theta_dot
             u = kth[r] * theta + kthd[r] * theta_dot
             uk[r, 0] = 0.0 if u < 0.0 else u
+        self.theta_rad[:] = theta_l
+        self.theta_dot[:] = thetad_l
+        self.alpha_deg[:] = alpha_l
         self._step_index += 1
         if self._passive:
             self._a.fill(0.0)
@@ -294,6 +309,161 @@ class BatchReflexController:
         np.maximum(src, self._zeros, out=a)
         np.minimum(a, self._ones, out=a)
         return a
+
+
+    def _step_compiled(self, H, L, V) -> np.ndarray:
+        pos = self._pos
+        pos[0], pos[1], pos[2] = self._pos_K, self._pos_ML, self._pos_alpha
+        _step_rows(np.ascontiguousarray(H), L, V, self.dt, self._onset, self.theta_rad, self.theta_dot,
+                   self.alpha_deg, self._kth, self._kthd, self._thr2, self._nodes, self._slopes,
+                   self._use_K, self._use_ML, self._passive, self._follow, self._pick is np.minimum, pos,
+                   self._ring_K, self._ring_uK, self._ring_ML, self._ring_alpha, self._armed, self._L0, self._gL,
+                   self._gLd, self._lo, self._amin, self._Ne, self._Na, self._E1, self._C1, self._Ea, self._Ed,
+                   self._step_index, self._out_sel, self._w, self._u, self._a)
+        self._pos_K, self._pos_ML, self._pos_alpha = int(pos[0]), int(pos[1]), int(pos[2])
+        return self._a
+
+
+OUTPUTS_INDEX = {"activation": 0, "excitation": 1, "neural": 2}
+
+
+# fmod is exact (its result is representable), so np.fmod (numba: LLVM's frem, a libm fmod) and
+# math.fmod agree bit for bit; numba has no math.fmod
+def _wrap_deg(a):  # tuning.wrap_deg
+    y = np.fmod(a + 180.0, 360.0)
+    if y < 0.0:
+        y += 360.0
+    y -= 180.0
+    return 180.0 if y == -180.0 else y
+
+
+def _locate(a):  # TuningTable.locate: interval index and fraction on the 45° grid from −180°
+    p = np.fmod(a + 180.0, 360.0)
+    if p < 0.0:
+        p += 360.0
+    p /= 45.0
+    i = int(p)
+    if i > 7:
+        i = 7
+    return i, p - i
+
+
+_RAD_TO_DEG = 180.0 / math.pi  # math.degrees(x) == x * (180 / pi) (CPython's definition)
+
+
+def _step_rows_py(H, L, V, dt, onset, theta_a, thetad_a, alpha_a, kth, kthd, thr2, nodes, slopes, use_K, use_ML,
+                  passive, follow, pick_min, pos, ring_K, ring_uK, ring_ML, ring_alpha, armed, L0, gL, gLd, lo, amin,
+                  Ne, Na, E1, C1, Ea, Ed, step_index, out_sel, w, u, a):
+    """BatchReflexController.step (the numpy form above) element by element, all rows."""
+    B, n = L.shape
+    nK1, nML1 = ring_K.shape[0], ring_ML.shape[0]
+    pK, pML, pA = pos[0], pos[1], pos[2]
+    pK1 = pK + 1 if pK + 1 < nK1 else 0
+    pML1 = pML + 1 if pML + 1 < nML1 else 0
+    pA1 = pA + 1 if pA + 1 < nK1 else 0
+    for r in range(B):
+        hx, hy, hz = H[r, 0], H[r, 1], H[r, 2]
+        ox, oy, oz = onset[r, 0], onset[r, 1], onset[r, 2]
+        cx = hy * oz - hz * oy
+        cy = hz * ox - hx * oz
+        cz = hx * oy - hy * ox
+        theta = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), hx * ox + hy * oy + hz * oz)
+        theta_dot = (theta - theta_a[r]) / dt
+        dx = hx - ox
+        dy = hy - oy
+        r2 = dx * dx + dy * dy
+        if r2 > 0.0 and r2 >= thr2[r]:
+            alpha_a[r] = _wrap_deg(math.atan2(dy, dx) * _RAD_TO_DEG + 180.0)
+        theta_a[r] = theta
+        thetad_a[r] = theta_dot
+        uk = kth[r] * theta + kthd[r] * theta_dot
+        if uk < 0.0:
+            uk = 0.0
+        step_index[r] += 1
+        if passive:
+            for j in range(n):
+                a[r, j] = 0.0
+            continue
+        i, f = _locate(alpha_a[r])
+        for j in range(n):
+            w[r, j] = slopes[r, i, j] * f + nodes[r, i, j]
+        if follow:  # the floor follows alpha(t - T_K)
+            ring_alpha[pA, r] = alpha_a[r]
+            i2, f2 = _locate(ring_alpha[pA1, r])
+            for j in range(n):
+                lo[r, j] = (slopes[r, i2, j] * f2 + nodes[r, i2, j]) * amin[r, j]
+        if use_K:
+            ring_uK[pK, r] = uk
+            for j in range(n):
+                ring_K[pK, r, j] = w[r, j] * uk
+        if use_ML:
+            arm = armed[r]
+            for j in range(n):
+                x = 0.0
+                if arm:
+                    x = (L[r, j] - L0[r, j]) * gL[r, j]
+                    x = x + V[r, j] * gLd[r, j]
+                    if not x > 0.0:  # np.maximum(x, 0)
+                        x = 0.0
+                    if not L[r, j] > L0[r, j]:
+                        x = 0.0
+                ring_ML[pML, r, j] = x
+        for j in range(n):
+            if use_K and use_ML:
+                uu = ring_K[pK1, r, j] + ring_ML[pML1, r, j]
+            elif use_K:
+                uu = ring_K[pK1, r, j]
+            else:
+                uu = ring_ML[pML1, r, j]
+            if not uu >= lo[r, j]:  # np.maximum(uu, lo)
+                uu = lo[r, j]
+            if not uu <= 1.0:  # np.minimum(uu, 1)
+                uu = 1.0
+            u[r, j] = uu
+            d0 = Ne[r, j] - uu
+            nh = d0 * C1[r, j]
+            nh = nh + uu
+            d0 = d0 * E1[r, j]
+            ne = uu + d0
+            D = nh - Na[r, j]
+            t1 = D * Ea[r, j]
+            D = D * Ed[r, j]
+            if pick_min:
+                t1 = t1 if t1 <= D else D
+            else:
+                t1 = t1 if t1 >= D else D
+            na = nh - t1
+            if (step_index[r] & 1023) == 0:  # the reference's subnormal flush
+                if abs(ne) < 1e-200:
+                    ne = 0.0
+                if abs(na) < 1e-200:
+                    na = 0.0
+            Ne[r, j] = ne
+            Na[r, j] = na
+            src = na if out_sel == 0 else (ne if out_sel == 1 else uu)
+            if not src >= 0.0:
+                src = 0.0
+            if not src <= 1.0:
+                src = 1.0
+            a[r, j] = src
+    if not passive:
+        if use_K:
+            pos[0] = pK1
+        if use_ML:
+            pos[1] = pML1
+        if follow:
+            pos[2] = pA1
+
+
+try:  # the compiled step, where numba imports (neckreflex.control stays importable without it)
+    import numba as _numba
+except Exception:  # noqa: BLE001
+    _step_rows = None
+else:
+    _jit = _numba.njit(cache=True, nogil=True, boundscheck=False)
+    _wrap_deg = _jit(_wrap_deg)
+    _locate = _jit(_locate)
+    _step_rows = _jit(_step_rows_py)
 
 
 __all__ = ["BatchReflexController", "structure"]

@@ -169,7 +169,7 @@ def _output(scn: Scenario, loading, cfg, res: SimResult, plant_opts) -> RunOutpu
                 "plant": None if plant_opts is None else plant_opts.to_dict(), **res.meta}
     kin = kinematics_table(res, scn.direction_deg)
     met = headdrop_metrics(kin)
-    info_plant = get_plant(scn.dt_s, plant_opts)  # the model's data (ROM) for the warnings
+    info_plant = get_plant(scn.dt_s)  # the model's data (its ROM: the same for every PlantOptions)
     warnings = loading_warnings(loading) + rom_warnings(res, info_plant)
     return RunOutput(scn, res, kin, met, warnings)
 
@@ -183,16 +183,20 @@ def run_scenarios(scns, *, batch_size: int | None = None, kernels: str | None = 
     batch (tests/test_batch_engine.py). ``batch_size``: runs stepped together per group (default
     ``neckreflex.sim.batch.DEFAULT_BATCH_SIZE``); ``kernels``: "numba" or "numpy" (default:
     numba where it imports). ``progress(index, t)`` is called at every recorded sample."""
-    from neckreflex.control import ReflexController
+    from neckreflex.control import ReflexController, TuningTable
     from neckreflex.sim.batch import Job, simulate_many
 
     scns = list(scns)
     jobs, ready, failed = [], [], {}
+    tables: dict = {}  # one TuningTable per table file and normaliser for these runs (read once)
     for n, scn in enumerate(scns):
         try:
             loading, cfg = validate(scn)
             opts = plant_options(scn)
-            job = Job(ReflexController(cfg, dt=scn.dt_s), loading, scn.duration_s,
+            tkey = (cfg.tuning_csv, cfg.tuning_normaliser)
+            if tkey not in tables:
+                tables[tkey] = TuningTable.load(cfg.tuning_csv, normaliser=cfg.tuning_normaliser)
+            job = Job(ReflexController(cfg, dt=scn.dt_s, tuning=tables[tkey]), loading, scn.duration_s,
                       support_s=scn.support_effective_s, record_dt_s=scn.record_dt_s, plant_options=opts,
                       progress=None if progress is None else (lambda t, n=n: progress(n, t)))
         except Exception as exc:  # noqa: BLE001 - reported for this run

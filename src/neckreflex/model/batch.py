@@ -41,6 +41,26 @@ _BAD = (int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQ
 assert int(mujoco.mjtWarning.mjWARN_BADQVEL) == _BAD[0] + 1 and _BAD[1] - _BAD[0] == 3
 
 
+def plain_actuation(m) -> bool:
+    """Whether every actuator is what the plant builds (a tendon actuator with force = ctrl: gain
+    1, no bias, gear 1, no dynamics, no limits, nothing gravity-compensated), so that the compiled
+    kernels may compute mj_fwdActuation's results (actuator_force, qfrc_actuator) themselves."""
+    A = mujoco.mjtTrn, mujoco.mjtDyn, mujoco.mjtGain, mujoco.mjtBias
+    gain = np.zeros(m.actuator_gainprm.shape[1])
+    gain[0] = 1.0
+    gear = np.zeros(6)
+    gear[0] = 1.0
+    return bool(
+        m.na == 0 and np.all(m.actuator_trntype == int(A[0].mjTRN_TENDON))
+        and np.array_equal(m.actuator_trnid[:, 0], np.arange(m.nu)) and m.nu == m.ntendon
+        and np.all(m.actuator_dyntype == int(A[1].mjDYN_NONE)) and np.all(m.actuator_gaintype == int(A[2].mjGAIN_FIXED))
+        and np.all(m.actuator_gainprm == gain) and np.all(m.actuator_biasprm == 0.0)
+        and np.all(m.actuator_gear == gear) and not np.any(m.actuator_ctrllimited)
+        and not np.any(m.actuator_forcelimited) and not np.any(m.jnt_actfrclimited) and m.ngravcomp == 0
+        and not (m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_ACTUATION))
+        and not (m.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_OVERRIDE)))
+
+
 class _Row:
     """Views of one attached plant's MuJoCo arrays (made once: each attribute access of the
     bindings makes a new view)."""
@@ -137,9 +157,27 @@ class PlantBatch:
         self.V_parts = np.zeros((B, npart))
         self.H = np.zeros((B, 3))
         self.head_world = self._S[:, 0]
-        self._addr = np.zeros((B, 14), dtype=np.int64)  # kernels.ADDR_*: each row's MuJoCo arrays
+        self._addr = np.zeros((B, 19), dtype=np.int64)  # kernels.ADDR_*: each row's MuJoCo arrays
         self._state = np.zeros(B, dtype=np.int8)
         self._jsp_c = tuple(np.ascontiguousarray(x, dtype=np.int32) for x in self._jsp)
+        self._msp = tuple(np.ascontiguousarray(x, dtype=np.int32) for x in (m.M_rownnz, m.M_rowadr, m.M_colind))
+        #: the compiled kernels compute mj_fwdActuation's results themselves where the model's
+        #: actuators are what the plant builds (see plain_actuation); else MuJoCo does
+        self._own_actuation = plain_actuation(m)
+        self._groups = None
+        if kernels == "numba":  # the blocked assembly where every tendon covers a range of DOFs
+            self._groups = self._k.tendon_groups(m.ten_J_rownnz, m.ten_J_rowadr, m.ten_J_colind)
+            self._Xw = np.zeros((nt, nv))
+            self._Dw = np.zeros((nv, nv))
+            self._ints = np.zeros(5, dtype=np.int32)
+            self._dbls = np.ones(2)  # alpha = beta = 1
+            self._chars = np.array([ord("L"), ord("N")], dtype=np.uint8)  # Fortran's lower: row-major upper
+            self._fw = np.zeros(nv)
+        #: per row: the kernels compute actuation and the smooth force (False: forces in xfrc_applied,
+        #: or actuators the kernels do not model: MuJoCo computes them)
+        self._own = [False] * B
+        self._args = None
+        self._ra_key, self._ra = None, None
         self._Jw = np.zeros((nt, nv))  # work arrays of the compiled implicit solve
         self._Jbw = np.zeros((nt, nv))
         #: per row, after every step: the recorded bodies' rotation matrices (B, k, 9) and joint
@@ -190,10 +228,14 @@ class PlantBatch:
                               (k.ADDR_DOF_DAMPING, row.dof_damping), (k.ADDR_TEN_J, row.ten_J),
                               (k.ADDR_QFRC_SMOOTH, row.qfrc_smooth), (k.ADDR_QFRC_CONSTRAINT, row.qfrc_constraint),
                               (k.ADDR_QACC, row.qacc), (k.ADDR_SITE_XPOS, row.site_xpos), (k.ADDR_WARNING, row.warn),
-                              (k.ADDR_XMAT, row.xmat), (k.ADDR_XANCHOR, row.xanchor)):
+                              (k.ADDR_XMAT, row.xmat), (k.ADDR_XANCHOR, row.xanchor),
+                              (k.ADDR_ACTUATOR_FORCE, row.d.actuator_force), (k.ADDR_QFRC_ACTUATOR, row.d.qfrc_actuator),
+                              (k.ADDR_QFRC_PASSIVE, row.d.qfrc_passive), (k.ADDR_QFRC_BIAS, row.d.qfrc_bias),
+                              (k.ADDR_M, row.d.M)):
                 if arr.dtype == np.float64 and not arr.flags["C_CONTIGUOUS"]:
                     raise RuntimeError("a MuJoCo array the kernels read is not contiguous")
                 a[slot] = arr.ctypes.data
+        self._own[i] = self._own_actuation and not np.any(row.d.xfrc_applied)
         if self._dirty[i]:
             mujoco.mj_step1(row.m, row.d)
             self._dirty[i] = False
@@ -204,6 +246,7 @@ class PlantBatch:
         brought up to date with its MuJoCo state. Returns the plant."""
         row = self._rows[i]
         self._rows[i] = None
+        self._state[i] = 0
         p = row.plant
         self.activations[i].take(self._elem_part, out=p._a_elem)
         p.passive.linear = bool(self._was_linear[i])
@@ -260,50 +303,76 @@ class PlantBatch:
         # WORLD_TO_J211 is a signed permutation: the product is exact in any summation order
         np.matmul(self._S[:, 0] - self._S[:, 1], self._W_T, out=self.H)
 
+    def _compiled_args(self):
+        """The compiled kernels' arguments besides the rows (the same arrays every step)."""
+        hr, pr, js, ms = self.hill, self.passive, self._jsp_c, self._msp
+        forces = (self._addr, self.activations, self._elem_part, self._L, self._V, self._Q, hr._inv_lref,
+                  hr._inv_scale, hr.f_max, hr._slope_scale, self._damping_1d, pr.q_rest, pr.k, pr._on_min, pr._on,
+                  pr._inv_th, pr._amp, pr.moment, pr.dmdq, pr.linear, self._was_linear, self._c_phys, self._ddamp,
+                  self.dt, hr.slope, js[0], js[1], js[2])
+        grp = self._groups
+        if grp is not None:
+            solve = (self._addr, js[0], js[1], grp[0], grp[1], grp[2], grp[3], hr.slope, self.dt, self._ddamp, self._A,
+                     self._Xw, self._Dw, self._ints, self._dbls, self._chars, ms[0], ms[1], ms[2])
+        else:
+            solve = (self._addr, js[0], js[1], js[2], hr.slope, self.dt, self._ddamp, self._A, self._Jw, self._Jbw,
+                     ms[0], ms[1], ms[2])
+        sense = (self._addr, self._sum_idx, self._sids, WORLD_TO_J211, self._Lpad, self._Vpad, self._Q, self._S,
+                 self.L_parts, self.V_parts, self.H, self._state, self._bids, self._jids, self.XM, self.XA)
+        return forces, solve, sense
+
+    def _rows_array(self, rows) -> np.ndarray:
+        key = tuple(rows)
+        if self._ra_key != key:
+            self._ra_key, self._ra = key, np.asarray(key, dtype=np.int64)
+        return self._ra
+
     def _step_compiled(self, rows) -> None:
         """``step`` with the compiled kernels: three calls for all rows, MuJoCo's calls per row."""
-        k, R, dt = self._k, self._rows, self.dt
+        k, R = self._k, self._rows
+        if self._args is None:
+            self._args = self._compiled_args()
+        f_args, s_args, n_args = self._args
         dirty = [i for i in rows if self._dirty[i]]
         for i in dirty:
             mujoco.mj_step1(R[i].m, R[i].d)
             self._dirty[i] = False
         if dirty:
             self._sense(dirty)
-        ra = np.asarray(rows, dtype=np.int64)
-        hr, pr = self.hill, self.passive
-        k.forces_rows(ra, self._addr, self.activations, self._elem_part, self._L, self._V, self._Q, hr._inv_lref,
-                      hr._inv_scale, hr.f_max, hr._slope_scale, self._damping_1d, pr.q_rest, pr.k, pr._on_min,
-                      pr._on, pr._inv_th, pr._amp, pr.moment, pr.dmdq, pr.linear, self._was_linear, self._c_phys,
-                      self._ddamp, dt, hr.slope)
-        fwd_act, fwd_acc, fwd_con, full_m = (mujoco.mj_fwdActuation, mujoco.mj_fwdAcceleration,
-                                             mujoco.mj_fwdConstraint, mujoco.mj_fullM)
+        ra = self._rows_array(rows)
+        k.forces_rows(ra, *f_args)
+        # per row, all of MuJoCo's work of the step in one go (its arrays stay in cache)
+        fwd_act, fwd_acc, fwd_con = mujoco.mj_fwdActuation, mujoco.mj_fwdAcceleration, mujoco.mj_fwdConstraint
+        euler, step1, gt, gk = mujoco.mj_Euler, mujoco.mj_step1, self._g_table, self._g_next
+        solve = k.solve_row_grouped if self._groups is not None else k.solve_row
+        fw, own_rows = self._fw, self._own
         for i in rows:
             r = R[i]
             m, d = r.m, r.d
-            fwd_act(m, d)
-            fwd_acc(m, d)
-            fwd_con(m, d)
-            full_m(m, d, r.M)
-        js = self._jsp_c
-        k.solve_rows(ra, self._addr, js[0], js[1], js[2], hr.slope, dt, self._M, self._ddamp, self._A, self._Jw,
-                     self._Jbw)
-        euler, step1, gt, gk = mujoco.mj_Euler, mujoco.mj_step1, self._g_table, self._g_next
-        for i in rows:
-            r = R[i]
-            euler(r.m, r.d)
+            own = own_rows[i]
+            constrained = d.nefc > 0
+            if not own:
+                fwd_act(m, d)
+            if constrained or not own:  # the support weld: MuJoCo's constraint solver
+                fwd_acc(m, d)
+                fwd_con(m, d)
+            if self._groups is not None:
+                solve(i, *s_args, constrained or not own, fw)
+            else:
+                solve(i, *s_args, constrained or not own)
+            euler(m, d)
             if gt[i] is not None:
                 r.gravity[:] = gt[i][gk[i]]
                 gk[i] += 1
-            step1(r.m, r.d)
-        k.sense_rows(ra, self._addr, self._sum_idx, self._sids, WORLD_TO_J211, self._Lpad, self._Vpad, self._Q,
-                     self._S, self.L_parts, self.V_parts, self.H, self._state, self._bids, self._jids, self.XM,
-                     self.XA)
+            step1(m, d)
+        k.sense_rows(ra, *n_args)
         st = self._state
-        for i in rows:
-            if st[i]:
-                t = R[i].d.time
-                self.error[i] = (f"non-finite state at t = {t:.6f} s" if st[i] == 1 else
-                                 f"MuJoCo rejected the state (bad qpos/qvel/qacc) at t = {t:.6f} s")
+        if st.any():
+            for i in rows:
+                if st[i]:
+                    t = R[i].d.time
+                    self.error[i] = (f"non-finite state at t = {t:.6f} s" if st[i] == 1 else
+                                     f"MuJoCo rejected the state (bad qpos/qvel/qacc) at t = {t:.6f} s")
 
     def step(self, rows) -> None:
         """One dt for every row in ``rows`` (attached), with ``activations`` of those rows.

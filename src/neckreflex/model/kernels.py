@@ -186,8 +186,9 @@ def _implicit_solve(ten_J, rownnz, rowadr, colind, b, dt, M, dof_damping, qfrc_s
 # call then serves every row, instead of a numpy call per row and array.
 
 ADDR_TEN_LENGTH, ADDR_TEN_VELOCITY, ADDR_QPOS, ADDR_CTRL, ADDR_QFRC_APPLIED, ADDR_DOF_DAMPING, ADDR_TEN_J, \
-    ADDR_QFRC_SMOOTH, ADDR_QFRC_CONSTRAINT, ADDR_QACC, ADDR_SITE_XPOS, ADDR_WARNING, ADDR_XMAT, ADDR_XANCHOR = range(14)
-N_ADDR = 14
+    ADDR_QFRC_SMOOTH, ADDR_QFRC_CONSTRAINT, ADDR_QACC, ADDR_SITE_XPOS, ADDR_WARNING, ADDR_XMAT, ADDR_XANCHOR, \
+    ADDR_ACTUATOR_FORCE, ADDR_QFRC_ACTUATOR, ADDR_QFRC_PASSIVE, ADDR_QFRC_BIAS, ADDR_M = range(19)
+N_ADDR = 19
 
 
 def _f64(addr, n):  # the n float64 at addr (replaced by a compiled view when numba is there)
@@ -203,17 +204,25 @@ def _i32_at(addr):
 
 
 def _forces_rows(rows, adr, a_part, elem_part, L, V, Q, inv_lref, inv_scale, fmax, slope_scale, damping,
-                 q_rest, k, on_min, on, inv_th, amp, moment, dmdq, linear, was_linear, c_phys, ddamp, dt, b):
+                 q_rest, k, on_min, on, inv_th, amp, moment, dmdq, linear, was_linear, c_phys, ddamp, dt, b,
+                 rownnz, rowadr, colind):
     """Muscle forces and passive moments of ``rows`` (Plant._step_fast's first half): ctrl = −F,
-    qfrc_applied = M_passive, and dof_damping = c + K_t·dt where the tangent stiffness changed."""
+    qfrc_applied = M_passive, dof_damping = c + K_t·dt where the tangent stiffness changed; and
+    what mj_fwdActuation and the first lines of mj_fwdAcceleration compute for these plants
+    (tendon actuators of gain 1, no bias, gear 1, no limits: PlantBatch checks it):
+    actuator_force = ctrl, qfrc_actuator = Σ_t ten_J_tᵀ·actuator_force_t (per tendon, in order),
+    qfrc_smooth = qfrc_passive − qfrc_bias + qfrc_applied + qfrc_actuator."""
     ne, nv = L.shape[1], Q.shape[1]
+    nnz = rowadr[-1] + rownnz[-1]
     for r in rows:
         ctrl = _f64(adr[r, ADDR_CTRL], ne)
+        force = _f64(adr[r, ADDR_ACTUATOR_FORCE], ne)
         d = damping[r]
         for j in range(ne):
             f, sl = _hill_one(a_part[r, elem_part[j]], L[r, j], V[r, j], inv_lref[r, j], inv_scale[r, j],
                               fmax[r, j], slope_scale[r, j], d)
             ctrl[j] = -f
+            force[j] = -f
             b[r, j] = sl
         lin = _passive_row(r, Q, q_rest, k, on_min, on, inv_th, amp, moment, dmdq)
         qfrc = _f64(adr[r, ADDR_QFRC_APPLIED], nv)
@@ -228,6 +237,25 @@ def _forces_rows(rows, adr, a_part, elem_part, L, V, Q, inv_lref, inv_scale, fma
                 ddamp[r, j] = x
         linear[r] = lin
         was_linear[r] = lin
+        tJ = _f64(adr[r, ADDR_TEN_J], nnz)
+        qa = _f64(adr[r, ADDR_QFRC_ACTUATOR], nv)
+        for j in range(nv):
+            qa[j] = 0.0
+        for t in range(rownnz.shape[0]):
+            ft = force[t]
+            if ft == 0.0:
+                continue
+            a0 = rowadr[t]
+            for p in range(rownnz[t]):
+                qa[colind[a0 + p]] += tJ[a0 + p] * ft
+        qs = _f64(adr[r, ADDR_QFRC_SMOOTH], nv)
+        qp = _f64(adr[r, ADDR_QFRC_PASSIVE], nv)
+        qb = _f64(adr[r, ADDR_QFRC_BIAS], nv)
+        for j in range(nv):
+            x = qp[j] - qb[j]
+            x += qfrc[j]
+            x += qa[j]
+            qs[j] = x
 
 
 def _solve_rows(rows, adr, rownnz, rowadr, colind, b, dt, M, ddamp, A, J, Jb):
@@ -237,6 +265,213 @@ def _solve_rows(rows, adr, rownnz, rowadr, colind, b, dt, M, ddamp, A, J, Jb):
         _implicit_solve(_f64(adr[r, ADDR_TEN_J], nnz), rownnz, rowadr, colind, b[r], dt, M[r], ddamp[r],
                         _f64(adr[r, ADDR_QFRC_SMOOTH], nv), _f64(adr[r, ADDR_QFRC_CONSTRAINT], nv),
                         _f64(adr[r, ADDR_QACC], nv), A[r], J, Jb)
+
+
+def tendon_groups(rownnz, rowadr, colind):
+    """The tendons grouped by the DOF range their Jacobian row covers (every row must be a
+    contiguous range: the levels a muscle crosses), for the blocked assembly of
+    :func:`_implicit_solve_grouped`: (order, start, col0, width) int arrays, or None where a row
+    is not a contiguous range."""
+    groups: dict = {}
+    for t in range(len(rownnz)):
+        nz = int(rownnz[t])
+        if nz == 0:
+            continue
+        c = colind[rowadr[t]:rowadr[t] + nz]
+        if int(c[-1]) - int(c[0]) != nz - 1:
+            return None
+        groups.setdefault((int(c[0]), nz), []).append(t)
+    keys = sorted(groups, key=lambda k: (-k[1], k[0]))
+    order = np.array([t for k in keys for t in groups[k]], dtype=np.int64)
+    start = np.cumsum([0] + [len(groups[k]) for k in keys]).astype(np.int64)
+    return (order, start, np.array([k[0] for k in keys], dtype=np.int64),
+            np.array([k[1] for k in keys], dtype=np.int64))
+
+
+def _chol_solve_upper(U, x):
+    """In place: U (n, n) row-major holding A's upper triangle -> its Cholesky factor (A = UᵀU),
+    then x <- A⁻¹ x. Row by row (right-looking), so every inner loop runs along a row.
+    Returns False where A is not positive definite."""
+    n = U.shape[0]
+    for j in range(n):
+        d = U[j, j]
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        U[j, j] = d
+        inv = 1.0 / d
+        for k in range(j + 1, n):
+            U[j, k] *= inv
+        for i in range(j + 1, n):
+            c = U[j, i]
+            for k in range(i, n):
+                U[i, k] -= c * U[j, k]
+    for k in range(n):  # Uᵀ y = x
+        y = x[k] / U[k, k]
+        x[k] = y
+        for i in range(k + 1, n):
+            x[i] -= U[k, i] * y
+    for i in range(n - 1, -1, -1):  # U x = y
+        v = x[i]
+        for k in range(i + 1, n):
+            v -= U[i, k] * x[k]
+        x[i] = v / U[i, i]
+    return True
+
+
+def _implicit_solve_grouped(ten_J, rowadr, order, gstart, gcol0, gwidth, b, dt, A, ddamp, f, qacc, X, D,
+                            ints, dbls, chars):
+    """qacc = (M + dt·Jᵀ diag(b) J + dt·diag(ddamp))⁻¹ f, M already in A's upper triangle.
+
+    The tendons of one DOF range g form a dense block X_g = sqrt(dt·b)·J_g (b >= 0: the Hill
+    law's velocity slope), and D = Σ_g X_gᵀ X_g by BLAS dsyrk on each block (a third of the dense
+    product's work; row-major upper = Fortran's lower, 'L'); the Cholesky factor and the solves
+    here (:func:`_chol_solve_upper`)."""
+    nv = A.shape[0]
+    neg = False
+    for g in range(gstart.shape[0] - 1):
+        w = gwidth[g]
+        for r in range(gstart[g], gstart[g + 1]):
+            t = order[r]
+            bt = b[t] * dt
+            if bt < 0.0:  # not from the Hill law (its slope is never negative); added below
+                neg = True
+                bt = 0.0
+            sq = math.sqrt(bt)
+            a0 = rowadr[t]
+            for c in range(w):
+                X[r, c] = sq * ten_J[a0 + c]
+    for i in range(nv):
+        for j in range(nv):
+            D[i, j] = 0.0
+    ints[2] = nv  # lda = ldc
+    Xf, Df = X.ravel(), D.ravel()
+    for g in range(gstart.shape[0] - 1):
+        ints[0] = gwidth[g]
+        ints[1] = gstart[g + 1] - gstart[g]
+        c0 = gcol0[g]
+        _dsyrk(chars[0:].ctypes, chars[1:].ctypes, ints[0:].ctypes, ints[1:].ctypes, dbls[0:].ctypes,
+               Xf[gstart[g] * nv:].ctypes, ints[2:].ctypes, dbls[1:].ctypes, Df[c0 * nv + c0:].ctypes,
+               ints[2:].ctypes)
+    if neg:
+        for g in range(gstart.shape[0] - 1):
+            w, c0 = gwidth[g], gcol0[g]
+            for r in range(gstart[g], gstart[g + 1]):
+                t = order[r]
+                bt = b[t] * dt
+                if bt < 0.0:
+                    a0 = rowadr[t]
+                    for p in range(w):
+                        for q in range(p, w):
+                            D[c0 + p, c0 + q] += bt * ten_J[a0 + p] * ten_J[a0 + q]
+    for i in range(nv):  # upper triangle of M + D (+ the damping on the diagonal)
+        for j in range(i, nv):
+            A[i, j] = A[i, j] + D[i, j]
+        A[i, i] += ddamp[i] * dt
+    for i in range(nv):
+        qacc[i] = f[i]
+    if not _chol_solve_upper(A, qacc):  # not positive definite: no solution (the plant's check reports it)
+        for i in range(nv):
+            qacc[i] = np.nan
+
+
+def _solve_row_grouped(r, adr, rownnz, rowadr, order, gstart, gcol0, gwidth, b, dt, ddamp, A, X, D, ints, dbls,
+                       chars, M_rownnz, M_rowadr, M_colind, constrained, f):
+    """:func:`_solve_row` with the blocked assembly (:func:`_implicit_solve_grouped`)."""
+    nv = ddamp.shape[1]
+    nnz = rowadr[-1] + rownnz[-1]
+    Ms = _f64(adr[r, ADDR_M], M_rowadr[-1] + M_rownnz[-1])
+    Mr = A[r]
+    for i in range(nv):
+        for j in range(i, nv):
+            Mr[i, j] = 0.0
+    for i in range(nv):  # d.M: the lower triangle (i, j <= i) row by row; here into the upper
+        a0 = M_rowadr[i]
+        for p in range(M_rownnz[i]):
+            Mr[M_colind[a0 + p], i] = Ms[a0 + p]
+    qc = _f64(adr[r, ADDR_QFRC_CONSTRAINT], nv)
+    qs = _f64(adr[r, ADDR_QFRC_SMOOTH], nv)
+    for j in range(nv):
+        if not constrained:
+            qc[j] = 0.0
+        f[j] = qs[j] + qc[j]
+    _implicit_solve_grouped(_f64(adr[r, ADDR_TEN_J], nnz), rowadr, order, gstart, gcol0, gwidth, b[r], dt, Mr,
+                            ddamp[r], f, _f64(adr[r, ADDR_QACC], nv), X, D, ints, dbls, chars)
+
+
+def _solve_row(r, adr, rownnz, rowadr, colind, b, dt, ddamp, A, J, Jb, M_rownnz, M_rowadr, M_colind,
+               constrained):
+    """The implicit step of row r: qacc (see implicit_solve), with the mass matrix read from
+    MuJoCo's own (d.M, CSR lower triangle: what mj_fullM copies) and f = qfrc_smooth
+    (+ qfrc_constraint where a constraint is active; set to zero where none is)."""
+    nv = ddamp.shape[1]
+    nnz = rowadr[-1] + rownnz[-1]
+    Ms = _f64(adr[r, ADDR_M], M_rowadr[-1] + M_rownnz[-1])
+    Mr = A[r]  # the dense M into A's lower triangle first (implicit_solve adds D to it in place)
+    for i in range(nv):
+        for j in range(i + 1):
+            Mr[i, j] = 0.0
+        a0 = M_rowadr[i]
+        for p in range(M_rownnz[i]):
+            Mr[i, M_colind[a0 + p]] = Ms[a0 + p]
+    qc = _f64(adr[r, ADDR_QFRC_CONSTRAINT], nv)
+    if not constrained:
+        for j in range(nv):
+            qc[j] = 0.0
+    _implicit_solve(_f64(adr[r, ADDR_TEN_J], nnz), rownnz, rowadr, colind, b[r], dt, Mr, ddamp[r],
+                    _f64(adr[r, ADDR_QFRC_SMOOTH], nv), qc, _f64(adr[r, ADDR_QACC], nv), Mr, J, Jb)
+
+
+REC_HEAD, REC_X, REC_ANCHOR, REC_THETA, REC_ALPHA, REC_UK, REC_A, REC_Q = range(8)
+
+
+def _record_rows(rows, k, stride, rec, S, t1, W, XM, XA, Q, theta, alpha, uK, A, head0, lim, status):
+    """One step of the rows' recording (the reference loop's samples, written straight into
+    each run's own arrays: ``rec[r, REC_*]`` their addresses): k[r] += 1; where k is a multiple of
+    the run's stride, sample k // stride gets the head CG (J211: W·(x − t1), W a signed
+    permutation, so exact), the bodies' raw frames, θ, α, u_K, the activations and qpos. The
+    reference's checks of a sample (finite head, displacement within ``lim``, finite activations)
+    are screened here: status[r] = 1 where a sample may fail them (the caller decides exactly)."""
+    nb, nj, nv, n = XM.shape[1], XA.shape[1], Q.shape[1], A.shape[1]
+    for r in rows:
+        k[r] += 1
+        s = stride[r]
+        kk = k[r]
+        if kk % s != 0:
+            continue
+        i = kk // s
+        h = _f64(rec[r, REC_HEAD] + 24 * i, 3)
+        hs = 0.0
+        dd = 0.0
+        for a in range(3):
+            x = 0.0
+            for c in range(3):
+                x += (S[r, 0, c] - t1[c]) * W[a, c]
+            h[a] = x
+            hs += x
+            dd += (x - head0[r, a]) * (x - head0[r, a])
+        xm = _f64(rec[r, REC_X] + 8 * nb * 9 * i, nb * 9)
+        for p in range(nb):
+            for c in range(9):
+                xm[p * 9 + c] = XM[r, p, c]
+        xa = _f64(rec[r, REC_ANCHOR] + 8 * nj * 3 * i, nj * 3)
+        for p in range(nj):
+            for c in range(3):
+                xa[p * 3 + c] = XA[r, p, c]
+        _f64(rec[r, REC_THETA] + 8 * i, 1)[0] = theta[r]
+        _f64(rec[r, REC_ALPHA] + 8 * i, 1)[0] = alpha[r]
+        _f64(rec[r, REC_UK] + 8 * i, 1)[0] = uK[r]
+        ar = _f64(rec[r, REC_A] + 8 * n * i, n)
+        asum = 0.0
+        for j in range(n):
+            ar[j] = A[r, j]
+            asum += A[r, j]
+        qr = _f64(rec[r, REC_Q] + 8 * nv * i, nv)
+        for j in range(nv):
+            qr[j] = Q[r, j]
+        lr = lim[r] * (1.0 - 1e-9)
+        if not (math.isfinite(hs) and math.isfinite(asum) and not math.sqrt(dd) > lr):
+            status[r] = 1
 
 
 def _sense_rows(rows, adr, sum_idx, sids, W, L, V, Q, S, L_parts, V_parts, H, state, bids, jids, XM, XA):
@@ -317,6 +552,16 @@ if _numba is not None:  # pragma: no branch
 
     _jit = _numba.njit(cache=True, nogil=True, boundscheck=False)
 
+    # BLAS dsyrk from scipy (a dependency), as an external symbol: the
+    # compiled code refers to them by name, so numba can cache it on disk
+    import llvmlite.binding as _llvm
+    from numba.extending import get_cython_function_address as _cy_addr
+
+    for _name, _mod in (("dsyrk", "scipy.linalg.cython_blas"),):
+        _llvm.add_symbol(f"neckreflex_{_name}", _cy_addr(_mod, _name))
+    _vp = _nt.voidptr
+    _dsyrk = _nt.ExternalFunction("neckreflex_dsyrk", _nt.void(_vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp))
+
     @_jit
     def _f64(addr, n):  # noqa: F811 - the compiled view of the n float64 at addr
         return _numba.carray(_ptr_f64(addr), n)
@@ -333,10 +578,18 @@ if _numba is not None:  # pragma: no branch
     implicit_solve = _implicit_solve
     forces_rows = _jit(_forces_rows)
     solve_rows = _jit(_solve_rows)
+    solve_row = _jit(_solve_row)
+    _chol_solve_upper = _jit(_chol_solve_upper)
+    _implicit_solve_grouped = _jit(_implicit_solve_grouped)
+    implicit_solve_grouped = _implicit_solve_grouped
+    solve_row_grouped = _jit(_solve_row_grouped)
     sense_rows = _jit(_sense_rows)
+    record_rows = _jit(_record_rows)
 else:  # the same functions, interpreted (slow; only for tests of the code itself)
     hill_rows, passive_rows, implicit_solve = _hill_rows, _passive_rows, _implicit_solve
-    forces_rows, solve_rows, sense_rows = _forces_rows, _solve_rows, _sense_rows
+    forces_rows, solve_rows, solve_row, sense_rows = _forces_rows, _solve_rows, _solve_row, _sense_rows
+    implicit_solve_grouped = solve_row_grouped = None  # needs the compiled BLAS calls
+    record_rows = _record_rows
 
 
 __all__ = ["available", "hill_rows", "passive_rows", "implicit_solve", "forces_rows", "solve_rows", "sense_rows"]

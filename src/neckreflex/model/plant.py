@@ -175,6 +175,23 @@ def _route_mujoco_warnings() -> None:
         mujoco.set_mju_user_warning(_mujoco_warning_as_python_warning)
 
 
+_PACKAGED: dict = {}
+
+
+def _packaged_model(dt: float, meshes: bool):
+    """(a copy of the packaged model compiled for dt, its BuildInfo): the compilation (≈ 50 ms)
+    runs once per process and time step; each plant gets its own deep copy of the MjModel
+    (``copy.copy``: mj_copyModel, ≈ 1 ms), identical array for array (tests/test_plant.py). The
+    BuildInfo is shared: nothing writes to it."""
+    import copy
+
+    key = (round(dt, 15), meshes)
+    got = _PACKAGED.get(key)
+    if got is None:
+        got = _PACKAGED[key] = build_model(None, dt=dt, meshes=meshes)
+    return copy.copy(got[0]), got[1]
+
+
 class Plant:
     def __init__(
         self,
@@ -200,6 +217,8 @@ class Plant:
             hill = HillParams(damping=options.muscle_damping_effective)
         if spec is not None:
             self.model, self.info = build_from_spec(spec, dt=dt, meshes=meshes)
+        elif data is None:  # the packaged model: compiled once per process, copied for each plant
+            self.model, self.info = _packaged_model(float(dt), bool(meshes))
         else:
             self.model, self.info = build_model(data, dt=dt, meshes=meshes)
         m = self.model

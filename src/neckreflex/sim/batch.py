@@ -171,6 +171,7 @@ class _Engine:
         self.pb = pb = PlantBatch(template, B, kernels=kernels, frame_bodies=self.frame_names)
         pool.give(self.dt, first.plant_options, template)
         self.bc = BatchReflexController(first.controller, B)
+        self._compiled = kernels == "numba"
         self.slots: list[_Run | None] = [None] * B
         self._W = WORLD_TO_J211
         self._t1 = template.info.t1_world
@@ -180,6 +181,23 @@ class _Engine:
         self.main = np.zeros(B, dtype=bool)
         self._main_col = self.main[:, None]
         n = pb.n_parts
+        # recording: the compiled kernels write each sample into its run's arrays at once; the
+        # numpy path keeps a ring of RING steps that each run copies its samples from
+        self.direct = kernels == "numba"
+        if self.direct:
+            from neckreflex.model import kernels as _k
+
+            self._k = _k
+            self._kk = np.zeros(B, dtype=np.int64)  # each main row's k
+            self._stride = np.ones(B, dtype=np.int64)
+            self._rec_addr = np.zeros((B, 8), dtype=np.int64)
+            self._head0 = np.zeros((B, 3))
+            self._lim = np.zeros(B)
+            self._rstat = np.zeros(B, dtype=np.int8)
+            self._W_c = np.ascontiguousarray(self._W, dtype=float)
+            self._t1_c = np.ascontiguousarray(self._t1, dtype=float)
+        self._main_key, self._main_ra = None, None
+        self._wall = np.zeros(B)  # each slot's share of the batch steps since its run started
         self.ring = {"head": np.zeros((RING, B, 3)), "x": np.zeros((RING, B) + pb.XM.shape[1:]),
                      "anchor": np.zeros((RING, B) + pb.XA.shape[1:]), "theta": np.zeros((RING, B)),
                      "alpha": np.zeros((RING, B)), "uK": np.zeros((RING, B)), "a": np.zeros((RING, B, n)),
@@ -227,7 +245,10 @@ class _Engine:
                        constant, g_j211)
             support_left = 0
             if n_support:
-                fp = plant.fingerprint()
+                # a pooled plant's model changes only where the fingerprint does not look (gravity,
+                # joint damping): its fingerprint is taken once
+                fp = plant.__dict__.get("_pool_fingerprint") or plant.fingerprint()
+                plant._pool_fingerprint = fp
                 key = (self.kernels, n_support, np.asarray(loading.field(0.0), dtype=float).tobytes(),
                        tone.tobytes(), fp)
                 run.support_key, run.fingerprint = key, fp
@@ -243,6 +264,7 @@ class _Engine:
             self.pool.give(dt, job.plant_options, plant)
             raise
         self.slots[i] = run
+        self._wall[i] = 0.0
         run.wall += _time.perf_counter() - w0
         if support_left:
             self.pb.attach(i, plant)
@@ -295,29 +317,49 @@ class _Engine:
             self.pb.set_gravity_table(i, run.g_j211[1:] @ self._W.T, 0)  # signed permutation: exact
         run.g0 = self.g
         self.main[i] = True
+        if self.direct:
+            k = self._k
+            self._kk[i] = 0
+            self._stride[i] = run.stride
+            for slot, name in ((k.REC_HEAD, "head"), (k.REC_X, "x"), (k.REC_ANCHOR, "anchor"), (k.REC_THETA, "theta"),
+                               (k.REC_ALPHA, "alpha"), (k.REC_UK, "uK"), (k.REC_A, "a"), (k.REC_Q, "q")):
+                self._rec_addr[i, slot] = rec[name].ctypes.data
+            self._head0[i] = run.head0
+            self._lim[i] = run.job.max_head_displacement_m
         if run.arm_k is not None and 0 < run.arm_k <= run.n_steps:
             self._at(self.g + run.arm_k, "arm", i)
         self._at(self.g + run.n_steps, "finish", i)
         return None
 
     def _check_samples(self, run: _Run, r0: int, r1: int) -> None:
-        """The reference loop's checks of samples r0..r1-1 (in time order)."""
+        """The reference loop's checks of samples r0..r1-1, in time order: finite head CG, head
+        displacement within the limit, finite activations (the first failure raises, with the
+        reference's message)."""
         rec, lim = run.rec, run.job.max_head_displacement_m
-        for r in range(r0, r1):
+        heads = rec["head"][r0:r1]
+        disp = np.sqrt(np.sum((heads - run.head0) ** 2, axis=1))
+        ok = np.isfinite(heads.sum(axis=1)) & ~(disp > lim * (1.0 - 1e-9)) & np.isfinite(rec["a"][r0:r1].sum(axis=1))
+        if ok.all():
+            return
+        for r in range(r0 + int(np.argmin(ok)), r1):  # from the first suspect sample, exactly as there
             t = r * run.stride * run.dt
             head = rec["head"][r]
-            if not math.isfinite(head[0] + head[1] + head[2]):
+            if not math.isfinite(np.sum(head)):
                 raise SimulationDiverged(f"simulation diverged at t = {t * 1e3:.1f} ms: head CG position is not finite")
-            disp = float(np.linalg.norm(head - run.head0))
-            if disp > lim:
+            d = float(np.linalg.norm(head - run.head0))
+            if d > lim:
                 raise SimulationDiverged(
                     f"simulation diverged at t = {t * 1e3:.1f} ms: head CG displacement "
-                    f"{disp * 1e3:.0f} mm exceeds {lim * 1e3:.0f} mm")
+                    f"{d * 1e3:.0f} mm exceeds {lim * 1e3:.0f} mm")
             if not math.isfinite(np.sum(rec["a"][r])):
                 raise SimulationDiverged(f"simulation diverged at t = {t * 1e3:.1f} ms: activations is not finite")
 
     def _flush(self, i: int, run: _Run, k_now: int) -> None:
         """Copy run i's samples with k_flushed < k <= k_now from the ring (and check them)."""
+        if self.direct:  # written (and screened) at every step already
+            run.r = k_now // run.stride + 1
+            run.k_flushed = k_now
+            return
         s = run.stride
         k1 = (run.k_flushed // s + 1) * s  # the first sample not yet taken
         if k1 > k_now:
@@ -367,7 +409,7 @@ class _Engine:
             )
         finally:
             self.pool.give(run.dt, run.job.plant_options, plant)
-        res.wall_s = run.wall + (_time.perf_counter() - w0)
+        res.wall_s = run.wall + self._wall[i] + (_time.perf_counter() - w0)
         return res
 
     def _drop(self, i: int, run: _Run, attached: bool) -> None:
@@ -411,22 +453,36 @@ class _Engine:
                 if kind == "arm" and slots[i] is run:
                     run.ctl.arm_mlf(run.arm_k * run.dt, pb.L_parts[i].copy())
                     bc.arm_row(i, run.ctl)
-            A = bc.step(pb.H, pb.L_parts, pb.V_parts)  # every row; the main rows' results are used
+            A = bc.step(pb.H, pb.L_parts, pb.V_parts, compiled=self._compiled)  # every row; main rows' are used
             np.copyto(pb.activations, A, where=self._main_col)
-            c = (g - 1) % RING
-            ring["head"][c] = pb.head_world
-            ring["x"][c] = pb.XM
-            ring["anchor"][c] = pb.XA
-            ring["theta"][c] = bc.theta_rad
-            ring["alpha"][c] = bc.alpha_deg
-            ring["uK"][c] = bc.u_K
-            ring["a"][c] = A
-            ring["q"][c] = pb._Q
-            share = (_time.perf_counter() - w0) / len(active)
-            for i in active:
-                if slots[i] is not None:
-                    slots[i].wall += share
-            if g % RING == 0:
+            if self.direct:
+                main_ra = np.flatnonzero(self.main)
+                if main_ra.size:
+                    self._k.record_rows(main_ra, self._kk, self._stride, self._rec_addr, pb._S, self._t1_c, self._W_c,
+                                        pb.XM, pb.XA, pb._Q, bc.theta_rad, bc.alpha_deg, bc.u_K, A, self._head0,
+                                        self._lim, self._rstat)
+                    if self._rstat.any():  # a sample that may fail the reference's checks: decide exactly
+                        for i in np.flatnonzero(self._rstat).tolist():
+                            self._rstat[i] = 0
+                            run = slots[i]
+                            r = (g - run.g0) // run.stride
+                            try:
+                                self._check_samples(run, r, r + 1)
+                            except SimulationDiverged as exc:
+                                self._drop(i, run, attached=True)
+                                done.append((run.index, exc))
+            else:
+                c = (g - 1) % RING
+                ring["head"][c] = pb.head_world
+                ring["x"][c] = pb.XM
+                ring["anchor"][c] = pb.XA
+                ring["theta"][c] = bc.theta_rad
+                ring["alpha"][c] = bc.alpha_deg
+                ring["uK"][c] = bc.u_K
+                ring["a"][c] = A
+                ring["q"][c] = pb._Q
+            self._wall[active] += (_time.perf_counter() - w0) / len(active)
+            if not self.direct and g % RING == 0:
                 for i in active:
                     run = slots[i]
                     if run is not None and self.main[i]:
