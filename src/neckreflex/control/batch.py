@@ -62,45 +62,30 @@ class BatchReflexController:
         self._pick = template._pick
         self._src = template.output
         n_nodes, n_int = template._nodes.shape[0], template._slopes.shape[0]
-        # per-row constants
+        # per-row constants and state, (B, n) arrays as views of one pack (the compiled step gets
+        # the pack: one argument instead of thirteen)
+        self._P = np.zeros((13, B, n))
+        (self._amin, self._E1, self._C1, self._Ea, self._Ed, self._gL, self._gLd, self._L0, self._Ne, self._Na,
+         self._lo, self._w, self._u) = self._P
         self._nodes = np.zeros((B, n_nodes, n))
         self._slopes = np.zeros((B, n_int, n))
-        self._amin = np.zeros((B, n))
-        self._E1 = np.zeros((B, n))
-        self._C1 = np.zeros((B, n))
-        self._Ea = np.zeros((B, n))
-        self._Ed = np.zeros((B, n))
-        self._gL = np.zeros((B, n))
-        self._gLd = np.zeros((B, n))
-        self._kth = np.zeros(B)
-        self._kthd = np.zeros(B)
-        self._thr2 = np.zeros(B)
+        # per-row scalars, likewise: k_theta, k_thetadot, beta threshold², theta, theta_dot, alpha
+        self._Sc = np.zeros((6, B))
+        self._kth, self._kthd, self._thr2, self.theta_rad, self.theta_dot, self.alpha_deg = self._Sc
         self._tables = [None] * B  # each row's TuningTable (its locate())
         # per-row state
         self._onset = np.tile([1.0, 0.0, 0.0], (B, 1))
-        #: (B,) the recorded kinematics of each row (ReflexController.theta_rad etc.)
-        self.theta_rad = np.zeros(B)
-        self.theta_dot = np.zeros(B)
-        self.alpha_deg = np.zeros(B)
         self._step_index = np.zeros(B, dtype=np.int64)
         self._armed = np.zeros(B, dtype=bool)
-        self._L0 = np.zeros((B, n))  # L0 where armed, 0 elsewhere (finite; those rows are zeroed)
-        self._Ne = np.zeros((B, n))
-        self._Na = np.zeros((B, n))
-        self._lo = np.zeros((B, n))  # tone floor a_min w(alpha_onset) (or delayed alpha: follow)
         self._ring_K = np.zeros((self.n_K + 1, B, n))
-        self._ring_uK = np.zeros((self.n_K + 1, B))
-        self._pos_K = 0
+        self._ring_s = np.zeros((2, self.n_K + 1, B))  # the u_K and alpha delay lines
+        self._ring_uK, self._ring_alpha = self._ring_s
         self._ring_ML = np.zeros((self.n_ML + 1, B, n))
-        self._pos_ML = 0
-        self._ring_alpha = np.zeros((self.n_K + 1, B))
-        self._pos_alpha = 0
+        self._pos = np.zeros(3, dtype=np.int64)  # write positions: KF, MLF, alpha lines
         self._rows_K = list(self._ring_K)
         self._rows_ML = list(self._ring_ML)
         # work buffers
-        self._w = np.zeros((B, n))
         self._wf = np.zeros((B, n))
-        self._u = np.zeros((B, n))
         self._d = np.zeros((B, n))
         self._tmp = np.zeros((B, n))
         self._tmp2 = np.zeros((B, n))
@@ -111,11 +96,18 @@ class BatchReflexController:
         self._zeros_B = np.zeros(B)
         self._ones = np.ones((B, n))
         self._rows = np.arange(B)
+        self._all_rows = np.arange(B, dtype=np.int64)
         self._idx = np.zeros(B, dtype=np.intp)
         self._frac = np.zeros((B, 1))
         self._uk = np.zeros((B, 1))
-        self._pos = np.zeros(3, dtype=np.int64)  # pos_K, pos_ML, pos_alpha for the compiled step
-        self._out_sel = OUTPUTS_INDEX[self._src]
+        #: the compiled step's switches: KF, MLF, passive, floor follows alpha, min picks, output
+        self._flags = np.array([self._use_K, self._use_ML, self._passive, self._follow, self._pick is np.minimum,
+                                OUTPUTS_INDEX[self._src]], dtype=np.int64)
+
+    # the delay lines' write positions (one for all rows: a row reset to zeros has no phase)
+    _pos_K = property(lambda self: int(self._pos[0]), lambda self, v: self._pos.__setitem__(0, v))
+    _pos_ML = property(lambda self: int(self._pos[1]), lambda self, v: self._pos.__setitem__(1, v))
+    _pos_alpha = property(lambda self: int(self._pos[2]), lambda self, v: self._pos.__setitem__(2, v))
 
     # -- rows ------------------------------------------------------------------------------------
     def _check(self, ctl: ReflexController) -> None:
@@ -189,16 +181,20 @@ class BatchReflexController:
             idx[r] = i
             frac[r, 0] = f
 
-    def step(self, H, L, V, *, compiled: bool | None = None) -> np.ndarray:
-        """Advance every row one dt: H (B, 3), L (B, n), V (B, n) -> activations (B, n).
+    def step(self, H, L, V, *, compiled: bool | None = None, rows=None, out=None) -> np.ndarray:
+        """Advance the rows one dt: H (B, 3), L (B, n), V (B, n) -> activations (B, n).
 
         ``compiled`` (default: where numba imports): the same operations in one compiled call
         (``_step_rows``) instead of numpy calls and a Python loop; the results are the same bit
-        for bit (libm's atan2/fmod/sqrt in both; tests/test_control_batch.py)."""
+        for bit (libm's atan2/fmod/sqrt in both; tests/test_control_batch.py). The compiled step
+        can advance only ``rows`` (an int64 array; the others keep their state: a row must be
+        stepped at every step between its reset and its use) and write the activations into
+        ``out`` (B, n) (default: an internal buffer). The numpy form steps every row."""
         if compiled is None:
             compiled = _step_rows is not None
         if compiled:
-            return self._step_compiled(H, L, V)
+            return self._step_compiled(H, L, V, self._all_rows if rows is None else rows,
+                                       self._a if out is None else out)
         dt = self.dt
         atan2, sqrt, degrees = math.atan2, math.sqrt, math.degrees
         theta_l, thetad_l, alpha_l = self.theta_rad.tolist(), self.theta_dot.tolist(), self.alpha_deg.tolist()
@@ -311,17 +307,10 @@ class BatchReflexController:
         return a
 
 
-    def _step_compiled(self, H, L, V) -> np.ndarray:
-        pos = self._pos
-        pos[0], pos[1], pos[2] = self._pos_K, self._pos_ML, self._pos_alpha
-        _step_rows(np.ascontiguousarray(H), L, V, self.dt, self._onset, self.theta_rad, self.theta_dot,
-                   self.alpha_deg, self._kth, self._kthd, self._thr2, self._nodes, self._slopes,
-                   self._use_K, self._use_ML, self._passive, self._follow, self._pick is np.minimum, pos,
-                   self._ring_K, self._ring_uK, self._ring_ML, self._ring_alpha, self._armed, self._L0, self._gL,
-                   self._gLd, self._lo, self._amin, self._Ne, self._Na, self._E1, self._C1, self._Ea, self._Ed,
-                   self._step_index, self._out_sel, self._w, self._u, self._a)
-        self._pos_K, self._pos_ML, self._pos_alpha = int(pos[0]), int(pos[1]), int(pos[2])
-        return self._a
+    def _step_compiled(self, H, L, V, rows, out) -> np.ndarray:
+        _step_rows(rows, H, L, V, self.dt, self._onset, self._Sc, self._P, self._nodes, self._slopes, self._flags,
+                   self._pos, self._ring_K, self._ring_s, self._ring_ML, self._armed, self._step_index, out)
+        return out
 
 
 OUTPUTS_INDEX = {"activation": 0, "excitation": 1, "neural": 2}
@@ -351,17 +340,22 @@ def _locate(a):  # TuningTable.locate: interval index and fraction on the 45° g
 _RAD_TO_DEG = 180.0 / math.pi  # math.degrees(x) == x * (180 / pi) (CPython's definition)
 
 
-def _step_rows_py(H, L, V, dt, onset, theta_a, thetad_a, alpha_a, kth, kthd, thr2, nodes, slopes, use_K, use_ML,
-                  passive, follow, pick_min, pos, ring_K, ring_uK, ring_ML, ring_alpha, armed, L0, gL, gLd, lo, amin,
-                  Ne, Na, E1, C1, Ea, Ed, step_index, out_sel, w, u, a):
-    """BatchReflexController.step (the numpy form above) element by element, all rows."""
-    B, n = L.shape
+def _step_rows_py(rows, H, L, V, dt, onset, Sc, P, nodes, slopes, flags, pos, ring_K, ring_s, ring_ML, armed,
+                  step_index, a):
+    """BatchReflexController.step (the numpy form above) element by element, for ``rows``."""
+    n = L.shape[1]
+    kth, kthd, thr2, theta_a, thetad_a, alpha_a = Sc[0], Sc[1], Sc[2], Sc[3], Sc[4], Sc[5]
+    amin, E1, C1, Ea, Ed, gL, gLd, L0, Ne, Na, lo, w, u = (P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8],
+                                                           P[9], P[10], P[11], P[12])
+    ring_uK, ring_alpha = ring_s[0], ring_s[1]
+    use_K, use_ML, passive, follow, pick_min, out_sel = (flags[0] != 0, flags[1] != 0, flags[2] != 0,
+                                                         flags[3] != 0, flags[4] != 0, flags[5])
     nK1, nML1 = ring_K.shape[0], ring_ML.shape[0]
     pK, pML, pA = pos[0], pos[1], pos[2]
     pK1 = pK + 1 if pK + 1 < nK1 else 0
     pML1 = pML + 1 if pML + 1 < nML1 else 0
     pA1 = pA + 1 if pA + 1 < nK1 else 0
-    for r in range(B):
+    for r in rows:
         hx, hy, hz = H[r, 0], H[r, 1], H[r, 2]
         ox, oy, oz = onset[r, 0], onset[r, 1], onset[r, 2]
         cx = hy * oz - hz * oy
@@ -408,6 +402,7 @@ def _step_rows_py(H, L, V, dt, onset, theta_a, thetad_a, alpha_a, kth, kthd, thr
                     if not L[r, j] > L0[r, j]:
                         x = 0.0
                 ring_ML[pML, r, j] = x
+        flush = (step_index[r] & 1023) == 0  # the reference's subnormal flush
         for j in range(n):
             if use_K and use_ML:
                 uu = ring_K[pK1, r, j] + ring_ML[pML1, r, j]
@@ -433,7 +428,7 @@ def _step_rows_py(H, L, V, dt, onset, theta_a, thetad_a, alpha_a, kth, kthd, thr
             else:
                 t1 = t1 if t1 >= D else D
             na = nh - t1
-            if (step_index[r] & 1023) == 0:  # the reference's subnormal flush
+            if flush:
                 if abs(ne) < 1e-200:
                     ne = 0.0
                 if abs(na) < 1e-200:

@@ -178,6 +178,7 @@ class PlantBatch:
         self._own = [False] * B
         self._args = None
         self._ra_key, self._ra = None, None
+        self._n_dirty = 0
         self._Jw = np.zeros((nt, nv))  # work arrays of the compiled implicit solve
         self._Jbw = np.zeros((nt, nv))
         #: per row, after every step: the recorded bodies' rotation matrices (B, k, 9) and joint
@@ -261,10 +262,14 @@ class PlantBatch:
         self._g_table[i] = np.ascontiguousarray(table, dtype=float)
         self._g_next[i] = int(next_index)
 
+    def any_error(self) -> bool:
+        return any(e is not None for e in self.error)
+
     def mark_dirty(self, i: int) -> None:
         """Row i's plant had its kinematics or constraints changed (support, gravity): the next
         step runs ``mj_step1`` first, as ``Plant.step`` does."""
         self._dirty[i] = True
+        self._n_dirty = sum(self._dirty)
 
     def plant(self, i: int):
         return self._rows[i].plant
@@ -327,19 +332,22 @@ class PlantBatch:
             self._ra_key, self._ra = key, np.asarray(key, dtype=np.int64)
         return self._ra
 
-    def _step_compiled(self, rows) -> None:
+    def _step_compiled(self, rows, ra=None) -> None:
         """``step`` with the compiled kernels: three calls for all rows, MuJoCo's calls per row."""
         k, R = self._k, self._rows
         if self._args is None:
             self._args = self._compiled_args()
         f_args, s_args, n_args = self._args
-        dirty = [i for i in rows if self._dirty[i]]
-        for i in dirty:
-            mujoco.mj_step1(R[i].m, R[i].d)
-            self._dirty[i] = False
-        if dirty:
-            self._sense(dirty)
-        ra = self._rows_array(rows)
+        if self._n_dirty:
+            dirty = [i for i in rows if self._dirty[i]]
+            for i in dirty:
+                mujoco.mj_step1(R[i].m, R[i].d)
+                self._dirty[i] = False
+            self._n_dirty = sum(self._dirty)
+            if dirty:
+                self._sense(dirty)
+        if ra is None:
+            ra = self._rows_array(rows)
         k.forces_rows(ra, *f_args)
         # per row, all of MuJoCo's work of the step in one go (its arrays stay in cache)
         fwd_act, fwd_acc, fwd_con = mujoco.mj_fwdActuation, mujoco.mj_fwdAcceleration, mujoco.mj_fwdConstraint
@@ -365,20 +373,20 @@ class PlantBatch:
                 r.gravity[:] = gt[i][gk[i]]
                 gk[i] += 1
             step1(m, d)
-        k.sense_rows(ra, *n_args)
-        st = self._state
-        if st.any():
+        if k.sense_rows(ra, *n_args):
+            st = self._state
             for i in rows:
                 if st[i]:
                     t = R[i].d.time
                     self.error[i] = (f"non-finite state at t = {t:.6f} s" if st[i] == 1 else
                                      f"MuJoCo rejected the state (bad qpos/qvel/qacc) at t = {t:.6f} s")
 
-    def step(self, rows) -> None:
+    def step(self, rows, rows_array=None) -> None:
         """One dt for every row in ``rows`` (attached), with ``activations`` of those rows.
-        A row whose state diverges gets ``error[i]`` (the message ``Plant.step`` raises with)."""
+        A row whose state diverges gets ``error[i]`` (the message ``Plant.step`` raises with).
+        ``rows_array``: the same rows as an int64 array, if the caller keeps one."""
         if self.kernels == "numba":
-            return self._step_compiled(rows)
+            return self._step_compiled(rows, rows_array)
         dt = self.dt
         R = self._rows
         for i in rows:

@@ -431,8 +431,10 @@ def _record_rows(rows, k, stride, rec, S, t1, W, XM, XA, Q, theta, alpha, uK, A,
     the run's stride, sample k // stride gets the head CG (J211: W·(x − t1), W a signed
     permutation, so exact), the bodies' raw frames, θ, α, u_K, the activations and qpos. The
     reference's checks of a sample (finite head, displacement within ``lim``, finite activations)
-    are screened here: status[r] = 1 where a sample may fail them (the caller decides exactly)."""
+    are screened here: status[r] = 1 where a sample may fail them (the caller decides exactly);
+    returns how many rows were flagged."""
     nb, nj, nv, n = XM.shape[1], XA.shape[1], Q.shape[1], A.shape[1]
+    flagged = 0
     for r in rows:
         k[r] += 1
         s = stride[r]
@@ -472,15 +474,19 @@ def _record_rows(rows, k, stride, rec, S, t1, W, XM, XA, Q, theta, alpha, uK, A,
         lr = lim[r] * (1.0 - 1e-9)
         if not (math.isfinite(hs) and math.isfinite(asum) and not math.sqrt(dd) > lr):
             status[r] = 1
+            flagged += 1
+    return flagged
 
 
 def _sense_rows(rows, adr, sum_idx, sids, W, L, V, Q, S, L_parts, V_parts, H, state, bids, jids, XM, XA):
     """After mj_step1: gather each row's tendon lengths/velocities, qpos and the two sensor sites;
     part sums ((e1 + e2) + e3, as Plant._sum_parts), the head–neck vector (J211), and the
     checks of Plant.step: state[r] = 0 fine, 1 non-finite qpos, 2 MuJoCo's bad-state warnings;
-    and the recorded bodies' xmat rows and joint anchors (Plant.body_frames_raw)."""
+    and the recorded bodies' xmat rows and joint anchors (Plant.body_frames_raw). Returns how many
+    rows failed the checks."""
     ne, nv = L.shape[1] - 1, Q.shape[1]
     nsite_needed = max(sids[0], sids[1]) + 1
+    failed = 0
     for r in rows:
         tl = _f64(adr[r, ADDR_TEN_LENGTH], ne)
         tv = _f64(adr[r, ADDR_TEN_VELOCITY], ne)
@@ -527,6 +533,9 @@ def _sense_rows(rows, adr, sum_idx, sids, W, L, V, Q, S, L_parts, V_parts, H, st
             if _i32_at(w) != 0 or _i32_at(w + 8) != 0 or _i32_at(w + 16) != 0:
                 st = 2
         state[r] = st
+        if st:
+            failed += 1
+    return failed
 
 
 if _numba is not None:  # pragma: no branch

@@ -197,7 +197,8 @@ class _Engine:
             self._W_c = np.ascontiguousarray(self._W, dtype=float)
             self._t1_c = np.ascontiguousarray(self._t1, dtype=float)
         self._main_key, self._main_ra = None, None
-        self._wall = np.zeros(B)  # each slot's share of the batch steps since its run started
+        self._wall = [0.0] * B  # each slot's share of the batch steps since its run started
+        self._changed = True
         self.ring = {"head": np.zeros((RING, B, 3)), "x": np.zeros((RING, B) + pb.XM.shape[1:]),
                      "anchor": np.zeros((RING, B) + pb.XA.shape[1:]), "theta": np.zeros((RING, B)),
                      "alpha": np.zeros((RING, B)), "uK": np.zeros((RING, B)), "a": np.zeros((RING, B, n)),
@@ -419,50 +420,67 @@ class _Engine:
         self.support.discard(i)
         self.main[i] = False
         self.slots[i] = None
+        self._changed = True
         self.pool.give(run.dt, run.job.plant_options, run.plant)
 
     # -- the lock-step loop ----------------------------------------------------------------------
+    def _rows_changed(self) -> None:
+        """The slots' runs changed (one started, ended or failed): the row lists are recomputed."""
+        self._changed = True
+
     def run(self) -> Iterator[tuple[int, object]]:
         pb, bc, slots, ring = self.pb, self.bc, self.slots, self.ring
+        direct = self.direct
+        active: list[int] = []
+        active_ra = main_ra = np.zeros(0, dtype=np.int64)
+        self._changed = True
         while True:
-            for i in range(self.B):  # fill free slots
-                while slots[i] is None and self.pending:
-                    index, job = self.pending.pop()
-                    try:
-                        out = self._join(i, index, job)
-                    except Exception as exc:  # noqa: BLE001 - this run's failure, not the batch's
-                        if slots[i] is not None:
-                            self._drop(i, slots[i], attached=i in self.support or bool(self.main[i]))
-                        yield index, exc
-                        continue
-                    if out is not None:
-                        yield index, out
-            active = [i for i in range(self.B) if slots[i] is not None]
+            if self.pending and None in slots:  # fill free slots
+                for i in range(self.B):
+                    while slots[i] is None and self.pending:
+                        index, job = self.pending.pop()
+                        self._changed = True
+                        try:
+                            out = self._join(i, index, job)
+                        except Exception as exc:  # noqa: BLE001 - this run's failure, not the batch's
+                            if slots[i] is not None:
+                                self._drop(i, slots[i], attached=i in self.support or bool(self.main[i]))
+                            yield index, exc
+                            continue
+                        if out is not None:
+                            yield index, out
+            if self._changed:
+                active = [i for i in range(self.B) if slots[i] is not None]
+                active_ra = np.array(active, dtype=np.int64)
+                main_ra = np.flatnonzero(self.main).astype(np.int64)
+                self._changed = False
             if not active:
                 return
             w0 = _time.perf_counter()
-            pb.step(active)  # batch step g: every active run advances one dt
+            pb.step(active, active_ra)  # batch step g: every active run advances one dt
             self.g += 1
             g = self.g
             done = []
-            for i in active:
-                if pb.error[i] is not None:  # the plant's own divergence check, at this run's step
-                    done.append((slots[i].index, self._plant_failed(i, slots[i], pb.error[i], g)))
-            events = self.events.pop(g, ())
-            for kind, i, run in events:  # MLF arming: before the controller step of that k
-                if kind == "arm" and slots[i] is run:
-                    run.ctl.arm_mlf(run.arm_k * run.dt, pb.L_parts[i].copy())
-                    bc.arm_row(i, run.ctl)
-            A = bc.step(pb.H, pb.L_parts, pb.V_parts, compiled=self._compiled)  # every row; main rows' are used
-            np.copyto(pb.activations, A, where=self._main_col)
-            if self.direct:
-                main_ra = np.flatnonzero(self.main)
+            if pb.any_error():
+                for i in active:
+                    if pb.error[i] is not None and slots[i] is not None:  # the plant's own check, at this step
+                        done.append((slots[i].index, self._plant_failed(i, slots[i], pb.error[i], g)))
+            events = self.events.pop(g, None)
+            if events:
+                for kind, i, run in events:  # MLF arming: before the controller step of that k
+                    if kind == "arm" and slots[i] is run:
+                        run.ctl.arm_mlf(run.arm_k * run.dt, pb.L_parts[i].copy())
+                        bc.arm_row(i, run.ctl)
+            if self._changed:  # a run failed just now
+                main_ra = np.flatnonzero(self.main).astype(np.int64)
+            if direct:
                 if main_ra.size:
-                    self._k.record_rows(main_ra, self._kk, self._stride, self._rec_addr, pb._S, self._t1_c, self._W_c,
-                                        pb.XM, pb.XA, pb._Q, bc.theta_rad, bc.alpha_deg, bc.u_K, A, self._head0,
-                                        self._lim, self._rstat)
-                    if self._rstat.any():  # a sample that may fail the reference's checks: decide exactly
-                        for i in np.flatnonzero(self._rstat).tolist():
+                    # the main rows' controllers, their activations straight into the plants' input
+                    A = bc.step(pb.H, pb.L_parts, pb.V_parts, compiled=True, rows=main_ra, out=pb.activations)
+                    if self._k.record_rows(main_ra, self._kk, self._stride, self._rec_addr, pb._S, self._t1_c,
+                                           self._W_c, pb.XM, pb.XA, pb._Q, bc.theta_rad, bc.alpha_deg, bc.u_K, A,
+                                           self._head0, self._lim, self._rstat):
+                        for i in np.flatnonzero(self._rstat).tolist():  # may fail the checks: decide exactly
                             self._rstat[i] = 0
                             run = slots[i]
                             r = (g - run.g0) // run.stride
@@ -472,6 +490,8 @@ class _Engine:
                                 self._drop(i, run, attached=True)
                                 done.append((run.index, exc))
             else:
+                A = bc.step(pb.H, pb.L_parts, pb.V_parts, compiled=False)  # every row; the main rows' are used
+                np.copyto(pb.activations, A, where=self._main_col)
                 c = (g - 1) % RING
                 ring["head"][c] = pb.head_world
                 ring["x"][c] = pb.XM
@@ -481,32 +501,39 @@ class _Engine:
                 ring["uK"][c] = bc.u_K
                 ring["a"][c] = A
                 ring["q"][c] = pb._Q
-            self._wall[active] += (_time.perf_counter() - w0) / len(active)
-            if not self.direct and g % RING == 0:
-                for i in active:
-                    run = slots[i]
-                    if run is not None and self.main[i]:
-                        try:
-                            self._flush(i, run, g - run.g0)
-                        except SimulationDiverged as exc:
-                            self._drop(i, run, attached=True)
-                            done.append((run.index, exc))
-            for kind, i, run in events:  # support phases and runs that end with this step
-                if slots[i] is not run or kind == "arm":
-                    continue
-                try:
-                    if kind == "onset":
-                        out = self._onset(i, run, attached=True)
-                        if out is not None:
-                            done.append((run.index, out))
-                    else:  # finish
-                        self._flush(i, run, run.n_steps)
-                        done.append((run.index, self._finish(i, run, attached=True)))
-                except Exception as exc:  # noqa: BLE001 - this run's failure
-                    if slots[i] is run:
-                        self._drop(i, run, attached=pb._rows[i] is not None)
-                    done.append((run.index, exc))
-            yield from done
+                if g % RING == 0:
+                    for i in active:
+                        run = slots[i]
+                        if run is not None and self.main[i]:
+                            try:
+                                self._flush(i, run, g - run.g0)
+                            except SimulationDiverged as exc:
+                                self._drop(i, run, attached=True)
+                                done.append((run.index, exc))
+            share = (_time.perf_counter() - w0) / len(active)
+            wall = self._wall
+            for i in active:
+                wall[i] += share
+            if events:
+                for kind, i, run in events:  # support phases and runs that end with this step
+                    if slots[i] is not run or kind == "arm":
+                        continue
+                    self._changed = True
+                    try:
+                        if kind == "onset":
+                            out = self._onset(i, run, attached=True)
+                            if out is not None:
+                                done.append((run.index, out))
+                        else:  # finish
+                            self._flush(i, run, run.n_steps)
+                            done.append((run.index, self._finish(i, run, attached=True)))
+                    except Exception as exc:  # noqa: BLE001 - this run's failure
+                        if slots[i] is run:
+                            self._drop(i, run, attached=pb._rows[i] is not None)
+                        done.append((run.index, exc))
+            if done:
+                self._changed = True
+                yield from done
 
     def _plant_failed(self, i: int, run: _Run, err: str, g: int) -> Exception:
         """The exception the reference loop raises for a plant step that failed at batch step g."""
