@@ -225,7 +225,11 @@ def run_scenario(scn: Scenario, *, plant=None, progress=None, engine: str = "bat
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    if plant is None and engine == "batch":
+    from neckreflex.sim.batch import default_kernels
+
+    # one run alone: the batch engine with its compiled kernels; without them (no numba) the
+    # reference loop is the faster of the two, and bit for bit the same
+    if plant is None and engine == "batch" and default_kernels() == "numba":
         prog = None if progress is None else (lambda n, t: progress(t))
         for _, out in run_scenarios([scn], batch_size=1, progress=prog):
             if isinstance(out, BaseException):

@@ -13,12 +13,12 @@ for B runs of the package :class:`~neckreflex.model.plant.Plant` and
   finishes, its slot takes the next run, so runs of different lengths finish independently.
 
 A run's result does not depend on the batch it ran in, nor on B: every row of every batched
-operation is the single run's operation on that run's numbers (elementwise numpy, one BLAS
-product per matrix, one MuJoCo call per run), so results are bit for bit those of B = 1 whatever
+operation is the single run's operation on that run's numbers (elementwise loops, one BLAS
+call per matrix, one MuJoCo call per run), so results are bit for bit those of B = 1 whatever
 else is in the batch. With the numpy kernels they are also bit for bit those of the reference
-loop :func:`simulate`; the compiled kernels (``kernels="numba"``) differ from numpy only by the
-round-off of their own elementary functions (docs/architecture.md, "Fast paths"; both tested in
-tests/test_batch_engine.py).
+loop :func:`simulate`; the compiled kernels (``kernels="numba"``, the default where numba
+imports) sum some terms in another order and agree with it within the documented round-off
+bound (docs/architecture.md, "Fast paths"; both tested in tests/test_batch_engine.py).
 
 Runs batch together when their controllers share a structure (mode, delays, output, tone rule:
 ``control.batch.structure``) and their plants a time step; :func:`simulate_many` groups them.
