@@ -311,6 +311,15 @@ def test_compiled_implicit_solve_equals_the_plant_step_to_round_off():
                            np.array(d.qfrc_constraint), got, np.zeros((m.nv, m.nv)), np.zeros((m.ntendon, m.nv)),
                            np.zeros((m.ntendon, m.nv)))
     np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.max(np.abs(ref)))
+    # the blocked assembly (dsyrk per range of DOFs) the batch uses; M in the upper triangle
+    groups = kernels.tendon_groups(m.ten_J_rownnz, m.ten_J_rowadr, m.ten_J_colind)
+    assert groups is not None  # every tendon of the package model covers a contiguous range of DOFs
+    U = np.triu(M).copy()
+    got2 = np.zeros(m.nv)
+    kernels.implicit_solve_grouped(np.array(d.ten_J), np.array(m.ten_J_rowadr), *groups, b, p.dt, U,
+                                   np.array(m.dof_damping), f, got2, np.zeros((m.ntendon, m.nv)), np.zeros((m.nv, m.nv)),
+                                   np.zeros(5, dtype=np.int32), np.ones(2), np.array([ord("L"), ord("N")], dtype=np.uint8))
+    np.testing.assert_allclose(got2, ref, rtol=1e-11, atol=1e-12 * np.max(np.abs(ref)))
 
 
 def test_packaged_model_copies_equal_a_fresh_compile_and_are_independent():

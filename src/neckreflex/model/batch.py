@@ -143,7 +143,6 @@ class PlantBatch:
         self._A_diag = np.einsum("bii->bi", self._A)  # writable view of every A's diagonal
         self._f = np.zeros((B, nv))
         self._tmp_dof = np.zeros((B, nv))
-        self._b_rows = list(self.hill.slope)
         self._damping_1d = np.ascontiguousarray(self.hill._damping[:, 0])
         # part sums: element k of each part (k = 1, 2, ...), the zero column where a part has fewer
         members = [[e] for e in self._el_first.tolist()]

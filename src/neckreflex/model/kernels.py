@@ -1,25 +1,32 @@
-"""Compiled kernels of the batched plant step (numba), beside their numpy references.
+"""Compiled kernels (numba) of the batched plant step, beside their numpy references.
 
-Each kernel computes, for every row (run) of a batch, what a readable reference computes:
+Array kernels (each row of a batch a run), compared with their readable references in
+tests/test_batch_engine.py:
 
 * :func:`hill_rows` — ``HillBank.compute`` (``model/hill.py``): the same arithmetic in the same
   order, element by element, with the C library's ``exp``/``expm1``;
 * :func:`passive_rows` — ``PassiveJoints.elastic`` (``model/passive.py``), likewise;
-* :func:`implicit_solve` — the implicit step of ``Plant._step_fast``: A = M + dt·Jᵀ diag(b) J +
-  dt·diag(damping) (the same dense BLAS product, from MuJoCo's sparse tendon Jacobian), its
-  Cholesky factor and the solve for qacc, in one call instead of eight. The factor and solve
-  are written out here and sum in another order than MuJoCo's ``mju_cholFactor``/``mju_cholSolve``
-  (and numba links scipy's BLAS, not numpy's), so this kernel agrees with the reference to
-  round-off (a few ulp of qacc), not bit for bit.
+* :func:`implicit_solve` / :func:`implicit_solve_grouped` — the implicit step of
+  ``Plant._step_fast``: A = M + dt·Jᵀ diag(b) J + dt·diag(damping), its Cholesky factor and the
+  solve for qacc. The first assembles with the same dense BLAS product; the second (the one the
+  batch uses) blockwise, the tendons of one DOF range as one block (``tendon_groups``) with BLAS
+  ``dsyrk``; both factor with their own Cholesky. They sum in another order than MuJoCo's
+  ``mju_cholFactor``/``mju_cholSolve`` (and numba links scipy's BLAS), so they agree with the
+  reference to round-off (a few ulp of qacc), not bit for bit.
+
+Batch kernels on the plants' own MuJoCo arrays (``PlantBatch`` keeps their addresses, ADDR_*):
+:func:`forces_rows` (muscle forces, passive moments, actuation and smooth force of every row),
+:func:`solve_row_grouped` (one row's implicit step), :func:`sense_rows` (sensors and the plant's
+checks after ``mj_step1``), :func:`record_rows` (a step of every run's recording).
 
 Where numpy's ``exp``/``expm1`` are the C library's (numpy uses its own SIMD versions only with
-AVX-512), the first two are bit-identical to numpy; elsewhere they differ by at most an ulp per
+AVX-512), the force laws are bit-identical to numpy; elsewhere they differ by at most an ulp per
 call. The fast path's results are held to the reference within the bound of
-docs/architecture.md ("Fast paths"), tests/test_batch_engine.py.
+docs/architecture.md ("Fast paths").
 
 numba is optional: without it (``available()`` false) the batch uses the numpy references.
 Compiled functions are cached on disk (numba ``cache=True``), so a process compiles them once per
-installation (≈ 2–5 s) and later loads them in milliseconds.
+installation (≈ 20 s) and later loads them in well under a second.
 """
 
 from __future__ import annotations
@@ -256,15 +263,6 @@ def _forces_rows(rows, adr, a_part, elem_part, L, V, Q, inv_lref, inv_scale, fma
             x += qfrc[j]
             x += qa[j]
             qs[j] = x
-
-
-def _solve_rows(rows, adr, rownnz, rowadr, colind, b, dt, M, ddamp, A, J, Jb):
-    """The implicit step of ``rows`` (Plant._step_fast's second half): qacc (see implicit_solve)."""
-    nv, nnz = M.shape[1], rowadr[-1] + rownnz[-1]
-    for r in rows:
-        _implicit_solve(_f64(adr[r, ADDR_TEN_J], nnz), rownnz, rowadr, colind, b[r], dt, M[r], ddamp[r],
-                        _f64(adr[r, ADDR_QFRC_SMOOTH], nv), _f64(adr[r, ADDR_QFRC_CONSTRAINT], nv),
-                        _f64(adr[r, ADDR_QACC], nv), A[r], J, Jb)
 
 
 def tendon_groups(rownnz, rowadr, colind):
@@ -586,7 +584,6 @@ if _numba is not None:  # pragma: no branch
     passive_rows = _jit(_passive_rows)
     implicit_solve = _implicit_solve
     forces_rows = _jit(_forces_rows)
-    solve_rows = _jit(_solve_rows)
     solve_row = _jit(_solve_row)
     _chol_solve_upper = _jit(_chol_solve_upper)
     _implicit_solve_grouped = _jit(_implicit_solve_grouped)
@@ -596,9 +593,10 @@ if _numba is not None:  # pragma: no branch
     record_rows = _jit(_record_rows)
 else:  # the same functions, interpreted (slow; only for tests of the code itself)
     hill_rows, passive_rows, implicit_solve = _hill_rows, _passive_rows, _implicit_solve
-    forces_rows, solve_rows, solve_row, sense_rows = _forces_rows, _solve_rows, _solve_row, _sense_rows
+    forces_rows, solve_row, sense_rows = _forces_rows, _solve_row, _sense_rows
     implicit_solve_grouped = solve_row_grouped = None  # needs the compiled BLAS calls
     record_rows = _record_rows
 
 
-__all__ = ["available", "hill_rows", "passive_rows", "implicit_solve", "forces_rows", "solve_rows", "sense_rows"]
+__all__ = ["available", "hill_rows", "passive_rows", "implicit_solve", "implicit_solve_grouped", "tendon_groups",
+           "forces_rows", "solve_row", "solve_row_grouped", "sense_rows", "record_rows"]
