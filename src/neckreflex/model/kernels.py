@@ -26,7 +26,7 @@ docs/architecture.md ("Fast paths").
 
 numba is optional: without it (``available()`` false) the batch uses the numpy references.
 Compiled functions are cached on disk (numba ``cache=True``), so a process compiles them once per
-installation (≈ 20 s) and later loads them in well under a second.
+installation (≈ 10–20 s) and later loads them in about a second.
 """
 
 from __future__ import annotations
