@@ -2,8 +2,8 @@
 
 :func:`simulate` (``sim/loop.py``) is the readable reference of one run: any plant, any
 controller. This module is the fast path the package's own runs take (``run_scenario``, the
-study, sweeps, sensitivity, calibration): the same timeline, the same calls in the same order,
-for B runs of the package :class:`~neckreflex.model.plant.Plant` and
+study, sweeps, sensitivity, calibration): the same timeline and the same equations, for B runs
+of the package :class:`~neckreflex.model.plant.Plant` and
 :class:`~neckreflex.control.ReflexController` at once:
 
 * the plants step together (:class:`neckreflex.model.batch.PlantBatch`: the Hill law, passive
