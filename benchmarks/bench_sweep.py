@@ -14,8 +14,8 @@ implicitfast, constant controls, no plant code; ``neckreflex.sim.batch.bare_step
 * **sweep step**: ``--runs`` head drops of ``--duration`` s (KMLF, 45°, a grid over k_theta)
   through ``run_sweep`` on ``--workers`` Dask workers; each run's time in its worker (set-up,
   simulation, metrics: its ``wall_s`` row) over the steps it simulated. Its bare step is measured
-  in the same workers, all at once, just before each sweep round (the same load: two busy
-  processes on the cores), and in this process.
+  in the same workers, all at once, just before and just after each sweep round (the same load:
+  two busy processes on the cores), and in this process.
 
 The machine is shared and its speed drifts, so everything is measured in ``--rounds`` interleaved
 rounds (bare, plant, loops, then a sweep round with its bare step in the workers) and each ratio
@@ -85,6 +85,8 @@ def sweep_round(client, n: int, duration: float, offset: int, batch_size: int | 
     with tempfile.TemporaryDirectory() as d:
         s = run_sweep(parse_spec(drops_spec(n, duration, offset, batch_size)), Path(d) / "out", client=client,
                       on_row=rows.append)
+    after = client.run(bare_step_s)  # and just after: the machine's speed drifts
+    bare_w = {w: 0.5 * (bare_w[w] + after[w]) for w in bare_w}
     bad = [r for r in rows if r["status"] != "ok"]
     if bad:
         raise SystemExit(f"{len(bad)} runs failed, e.g. {bad[0]['error']}")
@@ -102,7 +104,7 @@ def main() -> dict:
                     help="head drops of the sweep, in all rounds together (32 a round: full batches of 8 on 2 workers)")
     ap.add_argument("--duration", type=float, default=0.5, help="head-drop duration, s")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--rounds", type=int, default=5)  # 160 runs: 32 a round
     ap.add_argument("--batch-size", type=int, default=None, help="runs per lock-step batch (default: the engine's)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()

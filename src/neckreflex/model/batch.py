@@ -61,6 +61,14 @@ def plain_actuation(m) -> bool:
         and not (m.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_OVERRIDE)))
 
 
+def only_equalities(m) -> bool:
+    """Whether the only constraints the model can make are its equalities (contacts disabled; no
+    joint or tendon limits, no friction loss)."""
+    return bool((m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONTACT))
+                and not np.any(m.jnt_limited) and not np.any(m.tendon_limited)
+                and not np.any(m.dof_frictionloss) and not np.any(m.tendon_frictionloss))
+
+
 class _Row:
     """Views of one attached plant's MuJoCo arrays (made once: each attribute access of the
     bindings makes a new view)."""
@@ -175,9 +183,12 @@ class PlantBatch:
         #: per row: the kernels compute actuation and the smooth force (False: forces in xfrc_applied,
         #: or actuators the kernels do not model: MuJoCo computes them)
         self._own = [False] * B
+        self._may_constrain = [True] * B
+        self._only_eq = only_equalities(m)
         self._args = None
         self._ra_key, self._ra = None, None
         self._n_dirty = 0
+        self._n_errors = 0
         self._Jw = np.zeros((nt, nv))  # work arrays of the compiled implicit solve
         self._Jbw = np.zeros((nt, nv))
         #: per row, after every step: the recorded bodies' rotation matrices (B, k, 9) and joint
@@ -220,6 +231,7 @@ class PlantBatch:
         self._dirty[i] = plant._dirty
         self._g_table[i] = None
         self.error[i] = None
+        self._n_errors = sum(e is not None for e in self.error)
         if self.kernels == "numba":
             k = self._k
             a = self._addr[i]
@@ -236,6 +248,9 @@ class PlantBatch:
                     raise RuntimeError("a MuJoCo array the kernels read is not contiguous")
                 a[slot] = arr.ctypes.data
         self._own[i] = self._own_actuation and not np.any(row.d.xfrc_applied)
+        # a constraint is possible only with an equality active (the plant's model has no limits,
+        # contacts or friction loss: only_equalities); else MuJoCo's nefc is read every step
+        self._may_constrain[i] = not self._only_eq or bool(np.any(row.d.eq_active))
         if self._dirty[i]:
             mujoco.mj_step1(row.m, row.d)
             self._dirty[i] = False
@@ -247,6 +262,8 @@ class PlantBatch:
         row = self._rows[i]
         self._rows[i] = None
         self._state[i] = 0
+        self.error[i] = None
+        self._n_errors = sum(e is not None for e in self.error)
         p = row.plant
         self.activations[i].take(self._elem_part, out=p._a_elem)
         p.passive.linear = bool(self._was_linear[i])
@@ -262,7 +279,8 @@ class PlantBatch:
         self._g_next[i] = int(next_index)
 
     def any_error(self) -> bool:
-        return any(e is not None for e in self.error)
+        """Whether a step since the last attach or release left a row with an error."""
+        return self._n_errors > 0
 
     def mark_dirty(self, i: int) -> None:
         """Row i's plant had its kinematics or constraints changed (support, gravity): the next
@@ -352,12 +370,12 @@ class PlantBatch:
         fwd_act, fwd_acc, fwd_con = mujoco.mj_fwdActuation, mujoco.mj_fwdAcceleration, mujoco.mj_fwdConstraint
         euler, step1, gt, gk = mujoco.mj_Euler, mujoco.mj_step1, self._g_table, self._g_next
         solve = k.solve_row_grouped if self._groups is not None else k.solve_row
-        fw, own_rows = self._fw, self._own
+        fw, own_rows, eq_rows = self._fw, self._own, self._may_constrain
         for i in rows:
             r = R[i]
             m, d = r.m, r.d
             own = own_rows[i]
-            constrained = d.nefc > 0
+            constrained = eq_rows[i] and d.nefc > 0
             if not own:
                 fwd_act(m, d)
             if constrained or not own:  # the support weld: MuJoCo's constraint solver
@@ -374,6 +392,7 @@ class PlantBatch:
             step1(m, d)
         if k.sense_rows(ra, *n_args):
             st = self._state
+            self._n_errors += 1
             for i in rows:
                 if st[i]:
                     t = R[i].d.time
@@ -454,10 +473,12 @@ class PlantBatch:
         for i in rows:
             if bad is not None and bad[i]:
                 self.error[i] = f"non-finite state at t = {R[i].d.time:.6f} s"
+                self._n_errors += 1
             else:
                 w = R[i].warn
                 if w[0] or w[1] or w[2]:
                     self.error[i] = f"MuJoCo rejected the state (bad qpos/qvel/qacc) at t = {R[i].d.time:.6f} s"
+                    self._n_errors += 1
         self._sensors()
 
 
