@@ -1,6 +1,6 @@
 """Step costs as multiples of a bare MuJoCo step, all measured in one run (not a timed test).
 
-    python benchmarks/bench_sweep.py [--runs 160] [--duration 0.5] [--workers 2] [--rounds 5] [--json out.json]
+    python benchmarks/bench_sweep.py [--runs 224] [--duration 0.5] [--workers 2] [--rounds 7] [--json out.json]
 
 The yardstick is the **bare step**: ``mj_step`` of the package model as built (MuJoCo's
 implicitfast, constant controls, no plant code; ``neckreflex.sim.batch.bare_step_s``). Against it:
@@ -100,11 +100,11 @@ def sweep_round(client, n: int, duration: float, offset: int, batch_size: int | 
 
 def main() -> dict:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=int, default=160,
+    ap.add_argument("--runs", type=int, default=224,
                     help="head drops of the sweep, in all rounds together (32 a round: full batches of 8 on 2 workers)")
     ap.add_argument("--duration", type=float, default=0.5, help="head-drop duration, s")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--rounds", type=int, default=5)  # 160 runs: 32 a round
+    ap.add_argument("--rounds", type=int, default=7)  # 224 runs: 32 a round
     ap.add_argument("--batch-size", type=int, default=None, help="runs per lock-step batch (default: the engine's)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
