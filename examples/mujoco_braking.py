@@ -2,7 +2,7 @@
 
 What a MuJoCo user does with neckreflex (docs/model.md §11): export the neck, attach it to a
 body of their own at a mount site, and close the reflex loop with the adapter
-(``neckreflex.model.adapter.NeckAdapter``). Here the "own body" is a car (1500 kg) on a slide
+(``neckreflex.mjcf.adapter.NeckAdapter``). Here the "own body" is a car (1500 kg) on a slide
 joint with a seat-back mount for the neck, upright in gravity; the car brakes at 1 g for 150 ms
 from t = 0 (the upright start: neutral posture, the tone of the posture, gravity on), and the
 head moves forward relative to the car. Two runs: passive (muscles off) and KMLF with a preset
@@ -28,8 +28,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from neckreflex.model.adapter import NeckAdapter
-from neckreflex.model.export import copy_options, write_mjcf
+from neckreflex.mjcf.adapter import NeckAdapter
+from neckreflex.mjcf.export import copy_options, write_mjcf
 
 #: The user's own model: a car on a slide joint (x forward, z up) and the mount site where the
 #: neck's T1 centre belongs, axes x anterior, y left, z up (docs/model.md §11, mount frame).

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from neckreflex.cli import app
 from neckreflex.model.builder import WORLD_TO_J211
 from neckreflex.model.plant import Plant
-from neckreflex.model.export import (
+from neckreflex.mjcf.export import (
     MARKER,
     element_parts,
     isometric_strength,
@@ -199,7 +199,7 @@ def test_native_curves_match_the_stated_choices(xml):
     with MuJoCo's muscle gain and a muscle bias of its own; L0 = L_ref (f_L peak 1 at neutral),
     no passive force up to L_ref (bias and tendon spring), the tendon spring from L_ref on, the
     eccentric plateau the fitted fvmax (< the package's asymptote 1.5)."""
-    from neckreflex.model.export import muscle_fit
+    from neckreflex.mjcf.export import muscle_fit
 
     m = mujoco.MjModel.from_xml_path(str(xml))
     fit = muscle_fit()
@@ -228,7 +228,7 @@ def test_native_curves_match_the_stated_choices(xml):
 
 def test_export_carries_the_given_plant_options(tmp_path):
     """The exported damping follows PlantOptions (e.g. a preset's), linearly."""
-    from neckreflex.model.export import write_mjcf
+    from neckreflex.mjcf.export import write_mjcf
     from neckreflex.model.plant import PlantOptions
 
     a = write_mjcf(tmp_path / "a.xml", options=PlantOptions(muscle_damping_coefficient=0.02,

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from neckreflex.model.export import (
+from neckreflex.mjcf.export import (
     FIT_LAMBDA,
     FIT_V,
     RANGE,
@@ -150,7 +150,7 @@ def test_fit_is_better_than_the_earlier_export_everywhere():
 
 def _upright_export(preset):
     from neckreflex.experiments.study import upright_stability
-    from neckreflex.model.adapter import NeckAdapter
+    from neckreflex.mjcf.adapter import NeckAdapter
 
     m = mujoco.MjModel.from_xml_string(mjcf_text(preset=preset))
     d = mujoco.MjData(m)

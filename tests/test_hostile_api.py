@@ -144,7 +144,7 @@ def neck_xml(tmp_path_factory) -> Path:
 def neck(neck_xml):
     import mujoco
 
-    from neckreflex.model.adapter import NeckAdapter
+    from neckreflex.mjcf.adapter import NeckAdapter
 
     m = mujoco.MjModel.from_xml_path(str(neck_xml))
     d = mujoco.MjData(m)
@@ -156,7 +156,7 @@ def test_16_the_adapter_routes_mujoco_warnings_no_log_file(neck_xml, tmp_path):
     a Python RuntimeWarning, and no MUJOCO_LOG.TXT appears in the working directory."""
     code = f"""
 import warnings, mujoco
-from neckreflex.model.adapter import NeckAdapter
+from neckreflex.mjcf.adapter import NeckAdapter
 m = mujoco.MjModel.from_xml_path({str(neck_xml)!r})
 d = mujoco.MjData(m)
 neck = NeckAdapter(m, d)
@@ -190,7 +190,7 @@ def test_17_apply_refuses_non_finite_or_out_of_range_excitations(neck, value):
 def test_18_nan_in_qpos_is_refused_by_the_constructor_naming_it(neck_xml):
     import mujoco
 
-    from neckreflex.model.adapter import NeckAdapter
+    from neckreflex.mjcf.adapter import NeckAdapter
 
     m = mujoco.MjModel.from_xml_path(str(neck_xml))
     d = mujoco.MjData(m)

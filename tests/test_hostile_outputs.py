@@ -147,7 +147,7 @@ def test_4_api_check_out_dir_refuses_the_working_directory_with_force(tmp_path, 
 def _light_host():
     import mujoco
 
-    from neckreflex.model.export import copy_options, export_spec
+    from neckreflex.mjcf.export import copy_options, export_spec
 
     spec, info = export_spec()
     light = """<mujoco><worldbody><body name="trunk" pos="0 0 1"><freejoint/>
@@ -166,7 +166,7 @@ def test_5_adapter_construction_changes_the_model_once_not_cumulatively():
 
     import mujoco
 
-    from neckreflex.model.adapter import NeckAdapter
+    from neckreflex.mjcf.adapter import NeckAdapter
 
     m, info = _light_host()
     solref0 = m.jnt_solref.copy()
@@ -272,7 +272,7 @@ def test_7_export_that_cannot_be_written_leaves_no_temporary_and_names_the_file(
 def test_7_api_full_disk_during_export(tmp_path, monkeypatch):
     """ENOSPC part-way through the write: the OSError names the file, no temporary is left, an
     earlier export at the name is kept."""
-    from neckreflex.model import export
+    from neckreflex.mjcf import export
 
     target = tmp_path / "neck.xml"
     export.write_mjcf(target)

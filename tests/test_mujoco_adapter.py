@@ -10,8 +10,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from neckreflex.model.adapter import NeckAdapter, RangeOfMotionWarning
-from neckreflex.model.export import (
+from neckreflex.mjcf.adapter import NeckAdapter, RangeOfMotionWarning
+from neckreflex.mjcf.export import (
     KEY_UPRIGHT,
     ROM_FIT_SPAN,
     UPRIGHT_A_MIN,
@@ -129,7 +129,7 @@ def test_apply_drives_every_element_and_keeps_host_actuators(attached):
     d.ctrl[0] = 123.0
     neck.apply(u)
     assert d.ctrl[0] == 123.0
-    from neckreflex.model.export import element_parts
+    from neckreflex.mjcf.export import element_parts
 
     names, part = element_parts(mujoco.MjModel.from_xml_string(mjcf_text()))
     np.testing.assert_array_equal(d.ctrl[neck.actuator_ids], u[part])
@@ -289,7 +289,7 @@ def test_range_of_motion_check_warns_once_per_joint(attached):
 
 
 def test_copy_options_and_attach_without_conflicts(tmp_path):
-    from neckreflex.model.export import write_mjcf
+    from neckreflex.mjcf.export import write_mjcf
 
     xml = write_mjcf(tmp_path / "neck.xml", dt=1e-3)
     host = mujoco.MjSpec()

@@ -13,8 +13,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from neckreflex.model.adapter import NeckAdapter, RangeOfMotionWarning
-from neckreflex.model.export import copy_options
+from neckreflex.mjcf.adapter import NeckAdapter, RangeOfMotionWarning
+from neckreflex.mjcf.export import copy_options
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "mujoco_braking.py"
 
@@ -31,7 +31,7 @@ def _load_example():
 def test_a_kmlf_run_leaving_the_rom_warns_once_naming_each_joint(tmp_path):
     """Closed loop (KMLF) in the example's car, braking hard enough to leave the ROM."""
     ex = _load_example()
-    from neckreflex.model.export import write_mjcf
+    from neckreflex.mjcf.export import write_mjcf
 
     xml = write_mjcf(tmp_path / "neck.xml")
     host = mujoco.MjSpec.from_string(ex.CAR_XML)

@@ -69,7 +69,7 @@ def curve_tables() -> dict:
     """Residuals (units of F_max) of the shipped fit, the `muscle` shortcut and the earlier export."""
     from scipy.optimize import least_squares
 
-    from neckreflex.model.export import FIT_LAMBDA, FIT_V, muscle_fit, native_fl, native_fp, native_fv
+    from neckreflex.mjcf.export import FIT_LAMBDA, FIT_V, muscle_fit, native_fl, native_fp, native_fv
     from neckreflex.model.hill import df_velocity, f_length, f_passive, f_velocity
 
     fit = muscle_fit()
@@ -150,7 +150,7 @@ TIMECONST = None
 
 
 def _export(tmp: Path, preset: str, dt: float = 5e-4) -> Path:
-    from neckreflex.model.export import mjcf_text
+    from neckreflex.mjcf.export import mjcf_text
 
     path = tmp / f"neck_{preset}_{dt:g}.xml"
     path.write_text(mjcf_text(dt, preset=preset, muscle=MUSCLE, timeconst=TIMECONST))
@@ -198,7 +198,7 @@ def _pct(a, b):
 def strength_and_passive(xml: Path, preset: str) -> dict:
     from neckreflex.experiments.runner import run_scenario
     from neckreflex.experiments.scenario import Scenario
-    from neckreflex.model.export import isometric_strength, passive_head_drop
+    from neckreflex.mjcf.export import isometric_strength, passive_head_drop
     from neckreflex.model.strength import strength
 
     m = mujoco.MjModel.from_xml_path(str(xml))
@@ -222,7 +222,7 @@ def upright(xml: Path, preset: str, *, with_package: bool = True) -> dict:
     from neckreflex.experiments.runner import run_scenario
     from neckreflex.experiments.scenario import Scenario
     from neckreflex.experiments.study import upright_stability
-    from neckreflex.model.adapter import NeckAdapter
+    from neckreflex.mjcf.adapter import NeckAdapter
 
     m = mujoco.MjModel.from_xml_path(str(xml))
     d = mujoco.MjData(m)
@@ -243,7 +243,7 @@ def export_headdrop(xml: Path, preset: str, mode: str, phi: float) -> dict:
     """Lying head drop in the export as the package runs it with support_s = 0: neutral at rest,
     1 g along φ, the controller reset with no tone field (the package's TransverseGravity has
     none) and MLF armed at t = 0, the tone floor as the starting activation."""
-    from neckreflex.model.adapter import NeckAdapter
+    from neckreflex.mjcf.adapter import NeckAdapter
     from neckreflex.model.builder import WORLD_TO_J211
 
     m = mujoco.MjModel.from_xml_path(str(xml))
@@ -444,8 +444,8 @@ def controller_stage2(preset: str) -> dict:
     the controller's excitation output. Upright KMLF 2 s and the braking run."""
     from neckreflex.control import ControllerConfig, ReflexController, gravity_opposing_alpha_deg
     from neckreflex.experiments.study import upright_stability
-    from neckreflex.model.adapter import NeckAdapter
-    from neckreflex.model.export import copy_options, export_spec
+    from neckreflex.mjcf.adapter import NeckAdapter
+    from neckreflex.mjcf.export import copy_options, export_spec
     from neckreflex.presets import load as load_preset
 
     ex = _braking_example()
@@ -621,7 +621,7 @@ def main(argv=None) -> dict:
     if args.fit_v is not None:
         if not (math.isfinite(args.fit_v) and 0.01 <= args.fit_v <= 1.0):
             ap.error("--fit-v: must be in [0.01, 1]")
-        from neckreflex.model.export import muscle_fit
+        from neckreflex.mjcf.export import muscle_fit
 
         MUSCLE = muscle_fit(v_range=float(args.fit_v))
     parts = {p.strip() for p in args.only.split(",") if p.strip()}
@@ -659,7 +659,7 @@ def main(argv=None) -> dict:
                 res.setdefault("working_range", {}).update({f"{preset}: {k}": q for k, q in per_run.items()})
                 res.setdefault("_pooled", []).extend(pooled)
     if "_pooled" in res:
-        from neckreflex.model.export import TIMECONST
+        from neckreflex.mjcf.export import TIMECONST
 
         pooled = res.pop("_pooled")
         res["working_range"]["pooled"] = _quantiles(*(np.concatenate([p[i] for p in pooled]) for i in range(4)))

@@ -32,7 +32,7 @@ def export(
         _fail(f"--dt {dt}: must be in (0, 0.01] s")
     if activation not in ("controller", "mujoco"):
         _fail(f"--activation {activation!r}: must be controller or mujoco")
-    from neckreflex.model.export import write_mjcf
+    from neckreflex.mjcf.export import write_mjcf
     from neckreflex.model.plant import PlantOptions
     from neckreflex.presets import load as load_preset
 

@@ -52,7 +52,7 @@ from neckreflex.model.builder import (
     OSIM_TO_WORLD,
     WORLD_TO_J211,
 )
-from neckreflex.model.export import KEY_UPRIGHT, NUMERIC_INVWEIGHT, TEXT_PRESET, UPRIGHT_A_MIN
+from neckreflex.mjcf.export import KEY_UPRIGHT, NUMERIC_INVWEIGHT, TEXT_PRESET, UPRIGHT_A_MIN
 
 #: Tolerance of the mount check (rotation matrix entries, metres).
 MOUNT_TOL = 1e-6

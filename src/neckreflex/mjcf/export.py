@@ -42,7 +42,7 @@ step (Hill muscles, nonlinear passive joints) is replaced by MuJoCo-native eleme
   upright tone floor a_min·w(α_onset) (a_min = 0.05, α_onset opposing gravity's moment at
   neutral, SPEC §3.3) of the preset exported. Custom fields: text ``neckreflex_preset`` (the
   preset whose plant options and tone the file carries) and numeric ``neckreflex_invweight0``
-  (the joints' ``dof_invweight0`` the limits were scaled with; :mod:`neckreflex.model.adapter`
+  (the joints' ``dof_invweight0`` the limits were scaled with; :mod:`neckreflex.mjcf.adapter`
   rescales them in a host whose inertia differs).
 
 Differences are measured in docs/model.md §11 ("The neck in your own MuJoCo model").
