@@ -95,3 +95,22 @@ def test_rmse_and_rmse_over_rms_sd(tmp_path):
     assert s["rmse"] == pytest.approx(0.5, rel=1e-9)
     assert s["rmse_over_rms_sd"] == pytest.approx(0.25, rel=1e-9)
     assert "RMSE / RMS(SD) 0.250" in out
+
+
+def test_the_dtw_kernels_under_the_magnitude_rating_get_a_disk_cache():
+    """dtwalign jit-compiles its DTW without cache=True (≈ 20–35 s per process); the rating gives
+    those dispatchers numba's disk cache, so only the first process on a machine compiles them."""
+    pytest.importorskip("objective_rating_metrics")
+    from neckreflex import _numba
+    if _numba.numba is None:
+        pytest.skip(f"numba not used here: {_numba.reason}")
+    from dtwalign import backtrack, cost, window
+
+    from neckreflex.analysis.rating import _cache_dtw_kernels
+
+    disps = (cost._calc_cumsum_matrix_jit, backtrack._backtrack_jit, window._gen_itakura_window)
+    _cache_dtw_kernels()
+    kinds = {type(d._cache).__name__ for d in disps}
+    assert "NullCache" not in kinds, kinds
+    _cache_dtw_kernels()  # a second call leaves the caches as they are
+    assert {type(d._cache).__name__ for d in disps} == kinds

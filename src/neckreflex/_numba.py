@@ -95,3 +95,26 @@ def njit(func):
 
 
 __all__ = ["numba", "reason", "njit", "note", "OPTIONS"]
+
+
+def cache_compiled(dispatchers) -> None:
+    """Give third-party ``numba.jit`` functions that were compiled without ``cache=True`` the same
+    on-disk cache (and the same fallbacks) as ours: numba's public ``Dispatcher.enable_caching``.
+
+    Used for the dynamic-time-warping kernels of ``dtwalign`` (under objective-rating-metrics'
+    ISO/TS 18571 magnitude rating), which otherwise compile in every process (≈ 20–35 s on the
+    2-core VM for each ``neckreflex rate``/``validate``). Anything that is not a dispatcher, or
+    where no cache folder can be written, is left as it was (it still works, uncached).
+    """
+    if numba is None:
+        return
+    for disp in dispatchers:
+        if getattr(disp, "_cache", None) is None or not hasattr(disp, "enable_caching"):
+            continue
+        if type(disp._cache).__name__ != "NullCache":
+            continue  # already cached (cache=True, or enabled before)
+        try:
+            disp.enable_caching()
+        except Exception:  # noqa: BLE001 - no locator for a cache folder: stay uncached
+            continue
+        _guard(disp)

@@ -49,6 +49,23 @@ def resample(t_ref, y_ref, t_cand, y_cand, *, start: float | None = None, end: f
     return t, np.interp(t, tr, yr), np.interp(t, tc, yc)
 
 
+def _cache_dtw_kernels() -> None:
+    """The magnitude rating's dynamic time warping (dtwalign) is numba code compiled without a
+    disk cache: ≈ 20–35 s in every process. Cache it beside our own kernels (neckreflex._numba)."""
+    import importlib
+
+    found = []
+    for mod, name in (("dtwalign.cost", "_calc_cumsum_matrix_jit"), ("dtwalign.backtrack", "_backtrack_jit"),
+                      ("dtwalign.window", "_gen_itakura_window")):
+        try:
+            found.append(getattr(importlib.import_module(mod), name))
+        except (ImportError, AttributeError):  # another dtwalign: rated all the same, uncached
+            continue
+    from neckreflex._numba import cache_compiled
+
+    cache_compiled(found)
+
+
 def iso18571(t_ref, y_ref, t_cand, y_cand, *, start=None, end=None) -> dict:
     """ISO/TS 18571 scores (unrounded) of ``y_cand`` against ``y_ref``; see module docstring."""
     try:
@@ -56,6 +73,7 @@ def iso18571(t_ref, y_ref, t_cand, y_cand, *, start=None, end=None) -> dict:
     except ImportError:
         raise ValueError("the ISO/TS 18571 rating needs objective-rating-metrics: "
                          "pip install 'neckreflex[rating]'") from None
+    _cache_dtw_kernels()
     t, r, c = resample(t_ref, y_ref, t_cand, y_cand, start=start, end=end)
     if not np.any(r != r[0]):
         raise ValueError("the reference curve is constant: ISO/TS 18571 is undefined for it")
