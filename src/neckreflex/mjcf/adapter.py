@@ -9,7 +9,10 @@ actuators by name and gives, with no neckreflex ``Plant`` behind it:
   :meth:`part_velocities` (each part the sum of its series elements, docs/model.md §7), or all
   three at once, :meth:`sensors`;
 * :meth:`apply`: 188 part values of the controller's output (activations by default, excitations for `export --activation mujoco`) onto the neck's actuators (``data.ctrl``), with a
-  range-of-motion check that warns once per joint (:class:`RangeOfMotionWarning`);
+  range-of-motion check that warns once per joint (:class:`RangeOfMotionWarning`); for an
+  ``export --muscles host`` file it computes the package's Hill force of every element from
+  the activations and the current tendon state instead, and writes that force (and its
+  velocity slope, the actuators' affine bias) — so call it after every ``mj_step1``;
 * :meth:`start`: the upright start — neutral posture (the export's ``upright`` keyframe), the
   controller of a preset reset there with the tone pattern of the posture (SPEC §3.3), and its
   tone floor written into ``data.act`` and ``data.ctrl`` (MuJoCo's muscle activation would
@@ -52,7 +55,14 @@ from neckreflex.model.builder import (
     OSIM_TO_WORLD,
     WORLD_TO_J211,
 )
-from neckreflex.mjcf.export import KEY_UPRIGHT, NUMERIC_INVWEIGHT, TEXT_PRESET, UPRIGHT_A_MIN
+from neckreflex.mjcf.export import (
+    KEY_UPRIGHT,
+    NUMERIC_INVWEIGHT,
+    TEXT_PRESET,
+    UPRIGHT_A_MIN,
+    HostMuscles,
+    is_host_muscle_export,
+)
 
 #: Tolerance of the mount check (rotation matrix entries, metres).
 MOUNT_TOL = 1e-6
@@ -96,10 +106,14 @@ class NeckAdapter:
     exported stiffness when it differs by more than ``INVWEIGHT_RTOL`` (see ``limit_rescale``),
     once: the model's ``neckreflex_invweight0`` numeric is updated with it, so a second adapter on
     the same model (or a copy) rescales nothing and its ``limit_rescale`` is all ones.
+    ``host_implicit``: for an ``export --muscles host`` file, how much of the Hill force's
+    velocity slope goes into the actuators' affine bias (MuJoCo's implicit integrators see it):
+    "slope" (default, the package plant's form), "damping" or "none" (sensitivity runs,
+    :class:`~neckreflex.mjcf.export.HostMuscles`).
     """
 
     def __init__(self, model, data, prefix: str = "", mount: str | None = None, *,
-                 rescale_limits: bool = True):
+                 rescale_limits: bool = True, host_implicit: str = "slope"):
         from neckreflex.control import default_parts
         from neckreflex.model.plant import _route_mujoco_warnings
 
@@ -132,6 +146,11 @@ class NeckAdapter:
         #: actuators have no activation state (the default, the package plant's path), else
         #: "excitation" (MuJoCo's muscle activation plays stage 2; ``export --activation mujoco``)
         self.controller_output = "activation" if self.act_adr is None else "excitation"
+        #: "native" (MuJoCo's fitted muscles) or "host" (``export --muscles host``: ``apply``
+        #: computes the package's Hill law each step, :class:`~neckreflex.mjcf.export.HostMuscles`)
+        self.muscles = "host" if is_host_muscle_export(m, prefix) else "native"
+        self.host_muscles = (HostMuscles(m, self.actuator_ids, prefix, implicit=host_implicit)
+                             if self.muscles == "host" else None)
         # joints, level-major as in the export (C7_T1_fe, _lb, _ar, ... C0_C1_ar)
         self.joint_ids = np.array([j for j in range(m.njnt)
                                    if _name(m, mujoco.mjtObj.mjOBJ_JOINT, j).startswith(prefix)
@@ -315,7 +334,9 @@ class NeckAdapter:
     def apply(self, excitation, *, check_rom: bool = True) -> None:
         """Write 188 part values of the controller's output (``controller_output``: its
         activations for the default export, its excitations where MuJoCo's muscle activation
-        plays stage 2) onto the neck's actuators, every element of a part its part's value; then
+        plays stage 2) onto the neck's actuators, every element of a part its part's value
+        (``export --muscles host``: the package's Hill force at these activations and the current
+        tendon lengths and velocities, ``HostMuscles.apply``); then
         check the range of motion (one :class:`RangeOfMotionWarning` per joint that leaves it,
         the first time)."""
         u = np.asarray(excitation, dtype=float)
@@ -326,7 +347,10 @@ class NeckAdapter:
             i = int(bad[0])
             raise ValueError(f"excitation: {bad.size} of {u.size} values are NaN, inf or outside [0, 1] (first: "
                              f"part {i} {self.parts.names[i]!r} = {float(u[i])!r}); excitations are in [0, 1]")
-        self.data.ctrl[self.actuator_ids] = u[self.actuator_part]
+        if self.host_muscles is None:
+            self.data.ctrl[self.actuator_ids] = u[self.actuator_part]
+        else:  # the package's Hill force at the current state (export --muscles host)
+            self.host_muscles.apply(self.data, u[self.actuator_part])
         if check_rom:
             self.check_range_of_motion()
 

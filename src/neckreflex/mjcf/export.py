@@ -36,6 +36,13 @@ step (Hill muscles, nonlinear passive joints) is replaced by MuJoCo-native eleme
   (τ_act·(0.5 + 1.5a), τ_deact/(0.5 + 1.5a)); the controller does not, and at the upright tone
   the difference keeps the `reference` set from holding upright (docs/model.md §11.7): the
   default follows the package.
+* **Host muscles** (``muscles="host"``, ``neckreflex export --muscles host``; default
+  ``"native"`` as above): each element a plain force actuator on its tendon (gain 1, affine
+  bias, no activation state, no tendon spring or damping), and the host program computes the
+  package's own Hill law each step (:class:`HostMuscles`, which ``NeckAdapter.apply`` uses):
+  ctrl = b·L̇ − F and ``biasprm[2]`` = −b with b = ∂F/∂L̇, the package plant's own actuator form
+  (model/plant.py), so MuJoCo's force is −F and its implicit integrators see the slope. The file
+  carries F_max, L_ref and (v_max, d) as custom numerics; L_ref is recomputed from the keyframe.
 * **World**: gravity (0, 0, −9.81) (z up, upright), torso fixed, contacts off, ``implicitfast``
   at the plant's dt. The head-support weld ``head_support`` is kept, inactive.
 * **Upright start**: keyframe ``upright``: qpos = the neutral posture, qvel = 0, act = ctrl = the
@@ -59,7 +66,7 @@ import mujoco
 import numpy as np
 
 from neckreflex.model.builder import build_model
-from neckreflex.model.hill import HillParams, f_length, f_passive, f_velocity
+from neckreflex.model.hill import HillBank, HillParams, f_length, f_passive, f_velocity, hill_force
 from neckreflex.model.passive import PassiveParams
 
 #: First line of every file this module writes (used to refuse overwriting foreign files).
@@ -80,6 +87,16 @@ TIMECONST = (0.010, 0.040)
 #: controller (ctrl = activation, as in the package plant) or MuJoCo's muscle dynamics (ctrl =
 #: excitation)
 ACTIVATIONS = ("controller", "mujoco")
+#: who computes the muscle force (``export_spec(muscles=)``): MuJoCo's native muscle with curves
+#: fitted to the package's Hill law (default), or the host program each step, with the package's
+#: own Hill law (``NeckAdapter``: ctrl = the force, an affine bias carries its velocity slope for
+#: MuJoCo's implicit integrators, as in the package plant)
+MUSCLES = ("native", "host")
+#: Custom numerics of a ``muscles="host"`` export: per element (actuator order) L_ref and F_max,
+#: and the Hill law's (v_max, damping) (``neckreflex.model.hill.HillParams``).
+NUMERIC_HILL_LREF = "neckreflex_hill_lref"
+NUMERIC_HILL_FMAX = "neckreflex_hill_fmax"
+NUMERIC_HILL_PARAMS = "neckreflex_hill_params"
 #: Name of the upright start keyframe (after ``attach``: prefix + KEY_UPRIGHT).
 KEY_UPRIGHT = "upright"
 #: a_min of the upright posture (SPEC §3.3: sitting/upright 0.05), the keyframe's tone.
@@ -331,7 +348,7 @@ def muscle_fit(lam_range: tuple[float, float] = FIT_LAMBDA, v_range: float = FIT
 def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 0.0, -9.81),
                 options=None, *, preset: str | None = None, passive: PassiveParams = PassiveParams(),
                 rom_limits: bool = True, muscle: MuscleFit | None = None, timeconst=None,
-                activation: str = "controller"):
+                activation: str = "controller", muscles: str = "native"):
     """(MjSpec, info) of the standalone neck: the builder's spec with native elements.
 
     ``options`` (``PlantOptions``, default the package plant's, or ``preset``'s ``[plant]``
@@ -347,9 +364,18 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
     ``activation``: "controller" (default: ctrl = the controller's activation, no MuJoCo
     activation state, as in the package plant) or "mujoco" (MuJoCo's muscle activation dynamics
     as stage 2, ctrl = excitation); see the module docstring.
+    ``muscles``: "native" (default: MuJoCo's muscle, curves fitted to the package's law) or
+    "host": each element a plain force actuator on its tendon (gain 1, ctrl = −F + b·L̇, an
+    affine bias −b·L̇ with b = ∂F/∂L̇ updated by the host), no tendon spring or damping (the
+    Hill law holds them), the package's Hill law computed each step by ``NeckAdapter.apply``
+    from the custom numerics ``NUMERIC_HILL_*`` (only with ``activation="controller"``).
     """
     if activation not in ACTIVATIONS:
         raise ValueError(f"activation {activation!r}: must be one of {', '.join(ACTIVATIONS)}")
+    if muscles not in MUSCLES:
+        raise ValueError(f"muscles {muscles!r}: must be one of {', '.join(MUSCLES)}")
+    if muscles == "host" and activation != "controller":
+        raise ValueError("muscles 'host' takes the controller's activation (activation='controller')")
     from neckreflex.control import ControllerConfig
     from neckreflex.model.plant import PlantOptions
     from neckreflex.presets import load as load_preset
@@ -405,6 +431,22 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
         if act.name != name:
             raise RuntimeError(f"actuator order differs from the builder's ({act.name} vs {name})")
         fmax = float(elem_fmax[e])
+        L = float(l_ref[e])
+        if muscles == "host":
+            # a plain force actuator: force = ctrl + biasprm[2]·L̇ (the package plant's own form,
+            # model/plant.py); the host writes ctrl = b·L̇ − F and biasprm[2] = −b each step
+            act.dyntype = mujoco.mjtDyn.mjDYN_NONE
+            act.dynprm = [0.0] * 10
+            act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+            act.gainprm = [1.0] + [0.0] * 9
+            act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+            act.biasprm = [0.0, 0.0, -fmax * hill.damping / (hill.v_max * L)] + [0.0] * 7
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+            act.lengthrange = [RANGE[0] * L, RANGE[1] * L]
+            ten = tendons[name]
+            ten.damping = [0.0, 0.0, 0.0]
+            ten.stiffness = [0.0, 0.0, 0.0]
+            continue
         # a native `general` muscle: MuJoCo's gain (f_L, f_V) and a bias of its own (the passive
         # curve's steep part), the rest of the passive curve and the parallel damping on the tendon
         if activation == "mujoco":
@@ -421,7 +463,6 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
         act.lengthrange = [RANGE[0] * l_ref[e], RANGE[1] * l_ref[e]]
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.ctrlrange = [0.0, 1.0]
-        L = float(l_ref[e])
         ten = tendons[name]
         ten.damping = [fmax * hill.damping / (hill.v_max * L), 0.0, 0.0]
         ten.stiffness = [fmax * fit.spring[0] / L, fmax * fit.spring[1] / L ** 2, fmax * fit.spring[2] / L ** 3]
@@ -430,8 +471,15 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
     cfg = ControllerConfig.from_dict({**pre.get("controller", {}), "a_min": UPRIGHT_A_MIN})
     tone = upright_tone((model, info), controller=cfg, gravity=gravity)[info.elem_part]
     key = {"act": [float(x) for x in tone]} if activation == "mujoco" else {}  # no activation state otherwise
+    ctrl = tone
+    if muscles == "host":
+        # the element forces as ctrl: the Hill law at the tone, L_ref, at rest (−a·F_max)
+        spec.add_numeric(name=NUMERIC_HILL_LREF, data=[float(x) for x in l_ref])
+        spec.add_numeric(name=NUMERIC_HILL_FMAX, data=[float(x) for x in elem_fmax])
+        spec.add_numeric(name=NUMERIC_HILL_PARAMS, data=[float(hill.v_max), float(hill.damping)])
+        ctrl = -hill_force(tone, l_ref, np.zeros_like(l_ref), l_ref, elem_fmax, hill)[0]
     spec.add_key(name=KEY_UPRIGHT, time=0.0, qpos=[float(x) for x in info.q0],
-                 qvel=[0.0] * model.nv, ctrl=[float(x) for x in tone], **key)
+                 qvel=[0.0] * model.nv, ctrl=[float(x) for x in ctrl], **key)
     spec.compile()  # validates, and updates the sizes attach checks the keyframe against
     return spec, info
 
@@ -454,9 +502,9 @@ def copy_options(host_spec, neck_spec=None, *, dt: float | None = None) -> dict:
 
 def mjcf_text(dt: float = 5e-4, hill: HillParams | None = None, options=None,
               preset: str | None = None, muscle: MuscleFit | None = None, timeconst=None,
-              activation: str = "controller") -> str:
+              activation: str = "controller", muscles: str = "native") -> str:
     spec, _ = export_spec(dt, hill, options=options, preset=preset, muscle=muscle,
-                          timeconst=timeconst, activation=activation)  # compiled: validated
+                          timeconst=timeconst, activation=activation, muscles=muscles)  # compiled: validated
     # MuJoCo writes <size nkey="1"/> for the keyframe; a host that attaches the file would then
     # report an "Attach conflict" on nkey (the keyframe is merged either way): leave it out
     xml = re.sub(r'\n[ \t]*<size nkey="\d+"/>', "", spec.to_xml())
@@ -477,7 +525,7 @@ def written_by_us(path: Path) -> bool:
 
 
 def write_mjcf(path, *, dt: float = 5e-4, overwrite: bool = True, options=None,
-               preset: str | None = None, activation: str = "controller") -> Path:
+               preset: str | None = None, activation: str = "controller", muscles: str = "native") -> Path:
     """Write the standalone MJCF to ``path``. An existing file is replaced only when this tool
     wrote it (its first line carries ``MARKER``); anything else raises ``ValueError``.
     ``preset``: the parameter set whose plant options (unless ``options`` is given) and upright
@@ -497,7 +545,7 @@ def write_mjcf(path, *, dt: float = 5e-4, overwrite: bool = True, options=None,
                              f"refusing to overwrite it (choose another name or remove it)")
         if not overwrite:
             raise ValueError(f"{path} exists")
-    text = mjcf_text(dt, options=options, preset=preset, activation=activation)  # options: PlantOptions (default: the preset's)
+    text = mjcf_text(dt, options=options, preset=preset, activation=activation, muscles=muscles)  # options: PlantOptions (default: the preset's)
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_atomically(path, text)
     return path
@@ -544,6 +592,80 @@ def element_parts(model) -> tuple[list[str], np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------------------
+# The package's Hill law computed by the host (``export --muscles host``).
+#: How much of the Hill force's velocity dependence MuJoCo's implicit integrator sees through the
+#: actuators' affine bias (``HostMuscles(implicit=)``): "slope" the whole ∂F/∂L̇ (the package
+#: plant's form, model/plant.py), "damping" only the constant parallel damping, "none" nothing.
+IMPLICIT = ("slope", "damping", "none")
+
+
+def _numeric(model, name):
+    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, name)
+    if i < 0:
+        return None
+    return model.numeric_data[model.numeric_adr[i]:model.numeric_adr[i] + model.numeric_size[i]].copy()
+
+
+def is_host_muscle_export(model, prefix: str = "") -> bool:
+    """Whether the (attached) neck is a ``muscles="host"`` export (it carries the Hill numerics)."""
+    return _numeric(model, prefix + NUMERIC_HILL_LREF) is not None
+
+
+class HostMuscles:
+    """The package's Hill law (``model.hill.HillBank``: SPEC §2.2, parallel damping included) on
+    the neck actuators of a ``muscles="host"`` export, in the export or a host after ``attach``.
+
+    ``apply(data, a)`` computes each element's force F and slope b = ∂F/∂L̇ from its tendon's
+    ``ten_length``/``ten_velocity`` (the state of the last ``mj_step1``/``mj_forward``) and the
+    element activations ``a``, and writes ``ctrl = s·L̇ − F`` and ``actuator_biasprm[:, 2] = −s``
+    (s = b with ``implicit="slope"``, the package plant's form; the constant parallel damping with
+    "damping"; 0 with "none"), so MuJoCo's actuator force is −F at this state and its implicit
+    integrators see the velocity slope s. Writes the *model*'s biasprm (shared by every data).
+    ``actuator_ids``: the neck's actuators in the export's element order (default: all of them,
+    for the export on its own)."""
+
+    def __init__(self, model, actuator_ids=None, prefix: str = "", *, implicit: str = "slope"):
+        if implicit not in IMPLICIT:
+            raise ValueError(f"implicit {implicit!r}: must be one of {', '.join(IMPLICIT)}")
+        vals = [_numeric(model, prefix + n) for n in (NUMERIC_HILL_LREF, NUMERIC_HILL_FMAX, NUMERIC_HILL_PARAMS)]
+        if any(v is None for v in vals):
+            raise ValueError(f"prefix {prefix!r}: the model carries no Hill numerics (not an export --muscles host)")
+        l_file, f_max, (v_max, damping) = vals
+        ids = np.arange(model.nu) if actuator_ids is None else np.asarray(actuator_ids, dtype=int)
+        if ids.size != l_file.size:
+            raise ValueError(f"{ids.size} neck actuators but Hill numerics for {l_file.size} elements")
+        self.model, self.implicit, self.actuator_ids = model, implicit, ids
+        self.tendon_ids = model.actuator_trnid[ids, 0].copy()
+        # L_ref as the package defines it, the element length at the neutral posture (the upright
+        # keyframe), to full precision; the file's copy (6 digits) only checks it
+        k = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, prefix + KEY_UPRIGHT)
+        if k < 0:
+            raise ValueError(f"the model has no keyframe {prefix + KEY_UPRIGHT!r} (the neutral posture)")
+        scratch = mujoco.MjData(model)
+        scratch.qpos[:] = model.key_qpos[k]
+        mujoco.mj_fwdPosition(model, scratch)
+        l_ref = scratch.ten_length[self.tendon_ids].copy()
+        if np.max(np.abs(l_ref / l_file - 1.0)) > 1e-5:
+            raise ValueError("the neutral keyframe's tendon lengths differ from the exported L_ref (an edited file?)")
+        #: (n,) L_ref of each element, m (neutral keyframe)
+        self.l_ref = l_ref
+        self.bank = HillBank(l_ref, f_max, HillParams(v_max=float(v_max), damping=float(damping)))
+        self._damping_slope = f_max * float(damping) / (float(v_max) * l_ref)
+
+    def forces(self, data, a):
+        """(F, b) of the Hill law at the data's tendon state and activations ``a`` (per element)."""
+        return self.bank.compute(np.broadcast_to(np.asarray(a, dtype=float), self.bank.l_ref.shape),
+                                 data.ten_length[self.tendon_ids], data.ten_velocity[self.tendon_ids])
+
+    def apply(self, data, a):
+        F, b = self.forces(data, a)
+        s = b if self.implicit == "slope" else (self._damping_slope if self.implicit == "damping" else 0.0)
+        data.ctrl[self.actuator_ids] = s * data.ten_velocity[self.tendon_ids] - F
+        self.model.actuator_biasprm[self.actuator_ids, 2] = -s
+        return F
+
+
+# ---------------------------------------------------------------------------------------------
 # Measurements of an exported model in MuJoCo alone (docs/model.md, tests).
 def _world_to_j211(model, data, p):
     from neckreflex.model.builder import WORLD_TO_J211
@@ -562,6 +684,9 @@ def isometric_strength(model, prefix: str = "") -> dict:
     data.act[:] = 1.0
     data.ctrl[:] = 1.0
     mujoco.mj_forward(model, data)
+    if is_host_muscle_export(model, prefix):  # the Hill law at a = 1, through MuJoCo's actuators
+        HostMuscles(model, prefix=prefix).apply(data, 1.0)
+        mujoco.mj_forward(model, data)
     tension = -data.actuator_force.copy()
     torso = model.body(prefix + "torso").id
     P = 0.5 * (_world_to_j211(model, data, data.site(prefix + "C7_spinous").xpos)
@@ -601,6 +726,7 @@ def passive_head_drop(model, direction_deg: float, duration_s: float = 0.4,
     g_j211 = 9.81 * np.array([np.cos(phi), np.sin(phi), 0.0])
     saved = m.opt.gravity.copy()
     m.opt.gravity[:] = WORLD_TO_J211 @ g_j211
+    host = HostMuscles(m, prefix=prefix) if is_host_muscle_export(m, prefix) else None
     try:
         mujoco.mj_forward(m, d)
         sid = m.site(prefix + "head_cg").id
@@ -608,7 +734,12 @@ def passive_head_drop(model, direction_deg: float, duration_s: float = 0.4,
         u = g_j211 / 9.81
         best, t_best = -np.inf, 0.0
         for _ in range(int(round(duration_s / m.opt.timestep))):
-            mujoco.mj_step(m, d)
+            if host is None:
+                mujoco.mj_step(m, d)
+            else:  # the passive Hill force (a = 0) from the current state, then the step
+                host.apply(d, 0.0)
+                mujoco.mj_step2(m, d)
+                mujoco.mj_step1(m, d)
             x = float(u @ (_world_to_j211(m, d, d.site_xpos[sid]) - h0))
             if x > best:
                 best, t_best = x, float(d.time)
