@@ -34,6 +34,13 @@ Measured, per preset (both presets by default):
    quantiles weighted by active and passive force, the basis of the fitted range; and MuJoCo's
    activation time constants fitted to the controller's where the package's activations change.
 
+9. (``--only ...,host_check``) the ``--muscles host`` export's actuator force against
+   ``hill.hill_force`` and the package plant's ``HillBank`` at random states;
+10. (``--only ...,cost``) the adapter loop's wall time per step, native and host exports.
+
+``--muscles host`` measures parts 2–6 with ``export --muscles host`` (the adapter computes the
+package's Hill law; ``--host-implicit slope|damping|none``: the velocity slope MuJoCo's implicit
+integrator sees, docs/model.md §11.7a) instead of the native muscles.
 ``--fit-v X`` writes the exports with the force–velocity curve fitted over |v| ≤ X instead,
 ``--timeconst A D`` with other activation time constants (sensitivity runs). A full run
 (``--only strength,upright,headdrops,braking,stage2,working_range``) takes ≈ 5 min on a shared
@@ -61,7 +68,7 @@ FIRST_WINDOW_S = 0.25
 UPRIGHT_S = 2.0
 BRAKING_S = 0.5
 LYING_A_MIN = 0.03
-PARTS = ("strength", "upright", "headdrops", "braking", "stage2", "working_range")
+PARTS = ("strength", "upright", "headdrops", "braking", "stage2", "working_range", "host_check", "cost")
 
 
 # ------------------------------------------------------------------------------------------ curves
@@ -147,14 +154,27 @@ def curve_tables() -> dict:
 MUSCLE = None
 #: MuJoCo's activation time constants of the export (None: the shipped ones; --timeconst).
 TIMECONST = None
+#: Who computes the muscle force in the exports measured (--muscles): "native" (the shipped
+#: default) or "host" (export --muscles host: the adapter computes the package's Hill law)
+MUSCLES = "native"
+#: With --muscles host: how much of the force's velocity slope the implicit integrator sees
+#: (--host-implicit; HostMuscles(implicit=)): slope (the package's form), damping, none
+HOST_IMPLICIT = "slope"
 
 
-def _export(tmp: Path, preset: str, dt: float = 5e-4) -> Path:
+def _export(tmp: Path, preset: str, dt: float = 5e-4, muscles: str | None = None) -> Path:
     from neckreflex.mjcf.export import mjcf_text
 
-    path = tmp / f"neck_{preset}_{dt:g}.xml"
-    path.write_text(mjcf_text(dt, preset=preset, muscle=MUSCLE, timeconst=TIMECONST))
+    muscles = MUSCLES if muscles is None else muscles
+    path = tmp / f"neck_{preset}_{dt:g}_{muscles}.xml"
+    path.write_text(mjcf_text(dt, preset=preset, muscle=MUSCLE, timeconst=TIMECONST, muscles=muscles))
     return path
+
+
+def _adapter(m, d, **kw):
+    from neckreflex.mjcf.adapter import NeckAdapter
+
+    return NeckAdapter(m, d, host_implicit=HOST_IMPLICIT, **kw)
 
 
 def _package_plant(preset: str, dt: float = 5e-4):
@@ -222,11 +242,10 @@ def upright(xml: Path, preset: str, *, with_package: bool = True) -> dict:
     from neckreflex.experiments.runner import run_scenario
     from neckreflex.experiments.scenario import Scenario
     from neckreflex.experiments.study import upright_stability
-    from neckreflex.mjcf.adapter import NeckAdapter
 
     m = mujoco.MjModel.from_xml_path(str(xml))
     d = mujoco.MjData(m)
-    neck = NeckAdapter(m, d)
+    neck = _adapter(m, d)
     ctl = neck.start(preset, mode="KMLF")
     t, h, r = _adapter_run(m, d, neck, ctl, int(round(UPRIGHT_S / m.opt.timestep)))
     out = {"export": upright_stability(_kin(t, h, r)), "dt_s": float(m.opt.timestep)}
@@ -243,7 +262,6 @@ def export_headdrop(xml: Path, preset: str, mode: str, phi: float) -> dict:
     """Lying head drop in the export as the package runs it with support_s = 0: neutral at rest,
     1 g along φ, the controller reset with no tone field (the package's TransverseGravity has
     none) and MLF armed at t = 0, the tone floor as the starting activation."""
-    from neckreflex.mjcf.adapter import NeckAdapter
     from neckreflex.model.builder import WORLD_TO_J211
 
     m = mujoco.MjModel.from_xml_path(str(xml))
@@ -251,7 +269,7 @@ def export_headdrop(xml: Path, preset: str, mode: str, phi: float) -> dict:
     u_load = np.array([math.cos(p), math.sin(p), 0.0])
     m.opt.gravity[:] = WORLD_TO_J211 @ (9.81 * u_load)
     d = mujoco.MjData(m)
-    neck = NeckAdapter(m, d)
+    neck = _adapter(m, d)
     ctl = neck.controller(preset, mode=mode, a_min=LYING_A_MIN)
     d.qpos[neck.qpos_adr] = neck.neutral_qpos()
     d.qvel[:] = 0.0
@@ -496,6 +514,67 @@ def controller_stage2(preset: str) -> dict:
     return out
 
 
+# ------------------------------------------------------------------------------------------ host muscles
+def host_check(tmp: Path, preset: str, n_states: int = 20) -> dict:
+    """``export --muscles host``: MuJoCo's actuator force (after ``NeckAdapter.apply`` and
+    ``mj_forward``) against ``hill.hill_force`` of the package, at random postures, joint
+    velocities and activations (largest |error| in units of F_max, and the |v| range covered);
+    and against the package plant's own ``HillBank`` with the plant's L_ref and F_max (relative
+    to max(|F|, F_max): the XML's 6 digits of F_max)."""
+    from neckreflex.model.hill import hill_force
+
+    m = mujoco.MjModel.from_xml_path(str(_export(tmp, preset, muscles="host")))
+    d = mujoco.MjData(m)
+    neck = _adapter(m, d)
+    hm = neck.host_muscles
+    plant = _package_plant(preset)
+    rng = np.random.default_rng(0)
+    err, err_plant, vmax = 0.0, 0.0, 0.0
+    for _ in range(n_states):
+        d.qpos[neck.qpos_adr] = neck.neutral_qpos() + rng.normal(0.0, 0.05, 24)
+        d.qvel[neck.dof_adr] = rng.normal(0.0, 1.0, 24)
+        mujoco.mj_forward(m, d)
+        a = rng.uniform(0.0, 1.0, 188)
+        neck.apply(a, check_rom=False)
+        mujoco.mj_forward(m, d)
+        L, V = d.ten_length[hm.tendon_ids], d.ten_velocity[hm.tendon_ids]
+        got = -d.actuator_force[neck.actuator_ids]
+        F, _ = hill_force(a[neck.actuator_part], L, V, hm.bank.l_ref, hm.bank.f_max, hm.bank.params)
+        err = max(err, float(np.max(np.abs(got - F) / hm.bank.f_max)))
+        Fp, _ = plant.hill.compute(a[neck.actuator_part], L, V)
+        err_plant = max(err_plant, float(np.max(np.abs(got - Fp) / np.maximum(np.abs(Fp), plant.hill.f_max))))
+        vmax = max(vmax, float(np.max(np.abs(V) / (hm.bank.params.v_max * hm.bank.l_ref))))
+    return {"max_err_Fmax": err, "max_err_vs_plant_bank_Fmax": err_plant, "max_abs_v": vmax, "states": n_states}
+
+
+def cost(tmp: Path, preset: str, n_steps: int = 4000) -> dict:
+    """Wall time per step of the adapter's closed loop (mj_step2, mj_step1, controller, apply)
+    in the native-muscle export and in ``--muscles host``, same machine, same run, upright KMLF
+    from the keyframe; best of three repeats each (µs per step; the apply part separately)."""
+    out = {}
+    for muscles in ("native", "host"):
+        m = mujoco.MjModel.from_xml_path(str(_export(tmp, preset, muscles=muscles)))
+        best, best_apply = math.inf, math.inf
+        for _ in range(3):
+            d = mujoco.MjData(m)
+            neck = _adapter(m, d)
+            ctl = neck.start(preset, mode="KMLF")
+            t_apply = 0.0
+            t0 = time.perf_counter()
+            for _ in range(n_steps):
+                mujoco.mj_step2(m, d)
+                mujoco.mj_step1(m, d)
+                u = ctl.step(d.time, *neck.sensors())
+                ta = time.perf_counter()
+                neck.apply(u, check_rom=False)
+                t_apply += time.perf_counter() - ta
+            wall = time.perf_counter() - t0
+            best, best_apply = min(best, wall / n_steps), min(best_apply, t_apply / n_steps)
+        out[muscles] = {"us_per_step": best * 1e6, "apply_us_per_step": best_apply * 1e6}
+    out["host_over_native"] = out["host"]["us_per_step"] / out["native"]["us_per_step"]
+    return out
+
+
 # ------------------------------------------------------------------------------------------ report
 def _fmt_pct(x) -> str:
     return "–" if not math.isfinite(x) else f"{x:+.1f} %"
@@ -534,8 +613,22 @@ def markdown(res: dict) -> str:
     lines += ["", "| v | " + " | ".join(f"{x:g}" for x in s["v"]) + " |", "|---|" + "---|" * len(s["v"])]
     for k in ("f_V package", "f_V export"):
         lines.append(f"| {k} | " + " | ".join(f"{x:.3f}" for x in s[k]) + " |")
+    if res.get("muscles", "native") != "native":
+        lines += ["", f"**The exports below have `--muscles {res['muscles']}`** (the adapter computes the package's "
+                  f"Hill law; implicit velocity slope: {res['host_implicit']}); the native fit above is not used by them."]
     for preset, r in res["presets"].items():
         lines += ["", f"### Preset `{preset}`", ""]
+        if "host_check" in r:
+            hc = r["host_check"]
+            lines += [f"Host force vs hill.py at {hc['states']} random states (|v| up to {hc['max_abs_v']:.2f} v_max): "
+                      f"largest error {hc['max_err_Fmax']:.1e} F_max; vs the package plant's HillBank "
+                      f"(its L_ref, F_max): {hc['max_err_vs_plant_bank_Fmax']:.1e} of max(|F|, F_max)", ""]
+        if "cost" in r:
+            c = r["cost"]
+            lines += [f"Cost per step (adapter loop, upright KMLF, best of 3 × 4000 steps): native "
+                      f"{c['native']['us_per_step']:.0f} µs (apply {c['native']['apply_us_per_step']:.1f}), host "
+                      f"{c['host']['us_per_step']:.0f} µs (apply {c['host']['apply_us_per_step']:.1f}): "
+                      f"× {c['host_over_native']:.2f}", ""]
         if "strength" in r:
             st = r["strength"]
             lines += ["| exertion | export (N m) | package (N m) | rel. diff |", "|---|---|---|---|"]
@@ -612,8 +705,15 @@ def main(argv=None) -> dict:
                          "of the shipped working range")
     ap.add_argument("--timeconst", type=float, nargs=2, default=None, metavar=("ACT_S", "DEACT_S"),
                     help="sensitivity: MuJoCo's activation time constants of the export (default the controller's)")
+    ap.add_argument("--muscles", default="native", choices=("native", "host"),
+                    help="who computes the muscle force in the exports measured: native (the shipped default) or "
+                         "host (export --muscles host: the adapter computes the package's Hill law)")
+    ap.add_argument("--host-implicit", default="slope", choices=("slope", "damping", "none"),
+                    help="with --muscles host: the velocity slope the implicit integrator sees (slope: the "
+                         "package's form)")
     args = ap.parse_args(argv)
-    global MUSCLE, TIMECONST
+    global MUSCLE, TIMECONST, MUSCLES, HOST_IMPLICIT
+    MUSCLES, HOST_IMPLICIT = args.muscles, args.host_implicit
     if args.timeconst is not None:
         if not all(math.isfinite(x) and 1e-4 <= x <= 1.0 for x in args.timeconst):
             ap.error("--timeconst: two time constants in [1e-4, 1] s")
@@ -637,7 +737,8 @@ def main(argv=None) -> dict:
     ACTIVATION.clear()
     t0 = time.perf_counter()
     res = {"_written_by": MARKER, "mujoco": mujoco.__version__, "curves": curve_tables(), "presets": {},
-           "fit_v": None if MUSCLE is None else MUSCLE.v_range, "timeconst": TIMECONST}
+           "fit_v": None if MUSCLE is None else MUSCLE.v_range, "timeconst": TIMECONST,
+           "muscles": MUSCLES, "host_implicit": HOST_IMPLICIT if MUSCLES == "host" else None}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for preset in presets:
@@ -654,6 +755,10 @@ def main(argv=None) -> dict:
                 r["braking"] = braking(xml, preset)
             if "stage2" in parts:
                 r["controller_stage2"] = controller_stage2(preset)
+            if "host_check" in parts:
+                r["host_check"] = host_check(tmp, preset)
+            if "cost" in parts:
+                r["cost"] = cost(tmp, preset)
             if "working_range" in parts:
                 per_run, pooled = working_range(preset)
                 res.setdefault("working_range", {}).update({f"{preset}: {k}": q for k, q in per_run.items()})
