@@ -126,9 +126,12 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--out", type=Path, default=Path("mujoco_braking.png"), help="figure (PNG)")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--json", type=Path, default=None, help="write the summaries as JSON")
+    ap.add_argument("--muscles", default="native", choices=("native", "host"),
+                    help="the export's muscles: native (MuJoCo's, fitted) or host (NeckAdapter computes the "
+                         "package's Hill law; docs/model.md 11.7a)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
-        xml = write_mjcf(Path(tmp) / "neck.xml", preset=args.preset)  # = neckreflex export --preset
+        xml = write_mjcf(Path(tmp) / "neck.xml", preset=args.preset, muscles=args.muscles)  # = neckreflex export
         results = [run(xml, mode, args.preset, args.duration) for mode in ("passive", "KMLF")]
     for res in results:
         print(f"{res['mode']:>7} ({args.preset if res['mode'] != 'passive' else 'muscles off'}): "

@@ -180,9 +180,11 @@ def test_calibrated_export_holds_upright_from_the_keyframe():
 
 
 @pytest.mark.slow
-def test_calibrated_braking_in_a_users_body_is_the_package_plants():
+@pytest.mark.parametrize("muscles", ["native", "host"])
+def test_calibrated_braking_in_a_users_body_is_the_package_plants(muscles):
     """examples/mujoco_braking.py, calibrated KMLF: peak forward displacement and backswing within
-    10 % of the package plant on the same T1 deceleration (tools/export_vs_package.py)."""
+    10 % of the package plant on the same T1 deceleration (tools/export_vs_package.py), with the
+    native fitted muscles and with ``export --muscles host`` (docs/model.md §11.7a)."""
     import importlib.util
     from pathlib import Path
 
@@ -195,7 +197,7 @@ def test_calibrated_braking_in_a_users_body_is_the_package_plants():
 
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the KMLF run leaves the ROM at some levels (warned once each)
-        res = mod.braking(mod._export(Path(tmp), "calibrated"), "calibrated")
+        res = mod.braking(mod._export(Path(tmp), "calibrated", muscles=muscles), "calibrated")
     r = res["KMLF"]
     for k in ("peak_forward_mm", "rebound_behind_mm"):
         assert abs(r["export"][k] - r["package"][k]) <= 0.10 * r["package"][k], (k, r["export"][k], r["package"][k])
