@@ -18,6 +18,12 @@ Each loading also declares, as data, what the step loop needs to know about it (
 * ``tone_field``: the static field the posture holds before the loading (upright: gravity),
   whose moment the resting tone's pattern opposes (SPEC §3.3), or ``None`` when the head rests
   on a support (lying). Every run starts from the neutral posture (SPEC §4.2 revised).
+
+:class:`Loading` states these members, and the field's (``field``, ``field_table``,
+``constant``, ``rotating``, ``frame_table``), as one protocol; every loading here subclasses
+:class:`LoadingBase`, which gives each member its default, and declares its own values. The step
+loop checks a loading once, before its first step (:func:`check_loading`): one that lacks a
+member fails with a message naming what it lacks, instead of being read with a guessed default.
 """
 
 from __future__ import annotations
@@ -27,14 +33,79 @@ import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 G = 9.81  # m/s^2, standard gravity used throughout
 
 
+@runtime_checkable
+class Loading(Protocol):
+    """What the step loop reads from a loading (``sim/loop.simulate``, ``sim/batch``, ``sim/timeline``).
+
+    * ``field(t)``: the field acting on every moving body at ``t ≥ 0``, (3,) m/s², J211;
+    * ``field_table(n_steps, dt)``: ``field(k·dt)`` for k = 0 … n_steps, (n_steps + 1, 3), the
+      same values at once (the batch engine's table);
+    * ``constant``: the field never changes (it is set once, from ``field(0.0)``);
+    * ``rotating``: T1 turns; then ``frame_table(n_steps, dt)`` gives ``(field, omega, alpha, R)``
+      on the step grid (:meth:`TorsoPulse.frame_table`), and ``field`` is unused by the loop;
+    * ``dynamic_onset_s``: when MLF is armed (s), or ``None`` for a static load (never);
+    * ``tone_field``: the static field the posture holds before the loading, whose moment the
+      resting tone opposes (SPEC §3.3), (3,) m/s², or ``None`` (the head rests on a support).
+
+    :class:`LoadingBase` gives every member but ``field`` a default; ``describe()`` (a dict for
+    the run's record) is what the package's runner reads besides."""
+
+    constant: bool
+    rotating: bool
+    dynamic_onset_s: float | None
+    tone_field: np.ndarray | None
+
+    def field(self, t: float) -> np.ndarray: ...
+    def field_table(self, n_steps: int, dt: float) -> np.ndarray: ...
+    def frame_table(self, n_steps: int, dt: float) -> tuple: ...
+
+
+#: the members :func:`check_loading` requires (``Loading``)
+LOADING_MEMBERS = ("field", "field_table", "frame_table", "constant", "rotating", "dynamic_onset_s", "tone_field")
+_LOADING_METHODS = ("field", "field_table", "frame_table")
+
+
+class LoadingBase:
+    """The :class:`Loading` defaults: a field that changes in time (``constant`` false), T1 does
+    not turn, dynamic from t = 0 (MLF armed at onset), no posture field. A subclass defines
+    ``field(t)`` and overrides what differs."""
+
+    constant = False
+    rotating = False
+    dynamic_onset_s = 0.0
+    tone_field = None
+
+    def field(self, t: float) -> np.ndarray:
+        raise NotImplementedError(f"{type(self).__name__} defines no field(t)")
+
+    def field_table(self, n_steps: int, dt: float) -> np.ndarray:
+        """``field(k·dt)`` for k = 0 … n_steps, (n_steps + 1, 3), one call per step."""
+        return np.array([np.asarray(self.field(k * dt), dtype=float) for k in range(int(n_steps) + 1)])
+
+    def frame_table(self, n_steps: int, dt: float):
+        raise ValueError(f"{type(self).__name__}: T1 does not turn (rotating is false): no frame table")
+
+
+def check_loading(loading) -> None:
+    """Raise ``TypeError`` naming every :class:`Loading` member ``loading`` lacks (before a run)."""
+    missing = [n for n in LOADING_MEMBERS if not hasattr(loading, n)]
+    missing += [n for n in _LOADING_METHODS if n not in missing and not callable(getattr(loading, n))]
+    if missing:
+        raise TypeError(
+            f"loading {type(loading).__name__!r} is not a loading: it lacks {', '.join(missing)} (a loading provides "
+            f"{', '.join(LOADING_MEMBERS)}: see neckreflex.sim.loading.Loading; subclass "
+            "neckreflex.sim.loading.LoadingBase for the defaults)")
+
+
 @dataclass(frozen=True)
-class TransverseGravity:
+class TransverseGravity(LoadingBase):
     """1 g (or ``g``) in the transverse plane along ``direction_deg`` (head drop, lying)."""
 
     direction_deg: float
@@ -47,6 +118,7 @@ class TransverseGravity:
             raise ValueError(f"g must be finite and >= 0 m/s^2, got {self.g}")
 
     constant = True
+    rotating = False
     #: the head support vanishes at t = 0: the dynamic onset that arms MLF
     dynamic_onset_s = 0.0
     #: lying with the head on its support: no posture field; the tone pattern is the
@@ -62,7 +134,7 @@ class TransverseGravity:
 
 
 @dataclass(frozen=True)
-class UprightGravity:
+class UprightGravity(LoadingBase):
     """Gravity straight down (+z in J211), sitting or standing upright."""
 
     g: float = G
@@ -72,6 +144,7 @@ class UprightGravity:
             raise ValueError(f"g must be finite and >= 0 m/s^2, got {self.g}")
 
     constant = True
+    rotating = False
     #: static gravity: no dynamic loading, MLF is never armed (SPEC §3.2)
     dynamic_onset_s = None
 
@@ -88,7 +161,7 @@ class UprightGravity:
 
 
 @dataclass(frozen=True)
-class TorsoPulse:
+class TorsoPulse(LoadingBase):
     """A measured or designed T1/torso acceleration history, plus optional gravity.
 
     ``time_s`` strictly increasing; ``accel`` (n, 3) in m/s², J211. Linear interpolation
