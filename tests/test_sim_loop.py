@@ -1,4 +1,5 @@
-"""The step loop and the loadings, on a tiny analytic plant (no MuJoCo)."""
+"""The step loop and the loadings, on a tiny analytic plant (no MuJoCo; the few tests that compare
+with the batch engine use the package plant, as they say)."""
 
 from __future__ import annotations
 
@@ -204,3 +205,69 @@ def test_rotation_sign_conventions():
 def test_signed_peak_keeps_sign():
     v, t = signed_peak(np.array([0.0, 2.0, -5.0, 1.0]), np.array([0.0, 1.0, 2.0, 3.0]))
     assert (v, t) == (-5.0, 2.0)
+
+
+# ---- the Loading protocol and the run's phases -----------------------------------------------
+
+class _FieldOnly:
+    """A user-made loading that gives only field(t): no declared onset, tone field, ..."""
+
+    def field(self, t):
+        return np.array([9.81, 0.0, 0.0])
+
+
+def test_loading_lacking_members_fails_before_the_first_step():
+    plant = PendulumPlant()
+    plant.time = -1.0  # reset() would set it to 0
+    with pytest.raises(TypeError, match=r"'_FieldOnly' is not a loading: it lacks field_table, frame_table, "
+                                        r"constant, rotating, dynamic_onset_s, tone_field"):
+        simulate(plant, make_ctl(), _FieldOnly(), 0.05, support_s=0.01)
+    assert plant.time == -1.0 and plant.support_steps == 0 and plant.activation_log == []
+
+
+def test_loading_lacking_members_fails_in_the_batch_engine_too():
+    # (the package plant: the batch engine runs no other)
+    from neckreflex.sim.batch import Job, PlantPool, simulate_many
+
+    (i, got), = simulate_many([Job(make_ctl(), _FieldOnly(), 0.05)], kernels="numpy", support_cache={},
+                              pool=PlantPool())
+    assert i == 0 and isinstance(got, TypeError) and "it lacks field_table" in str(got)
+
+
+def test_simulate_is_its_phases_in_order():
+    """set_up, support_phase, onset and the recording, called one by one, give simulate's run."""
+    from neckreflex.sim import loop
+    from neckreflex.sim.timeline import timeline
+
+    loading = TorsoPulse(np.array([0.0, 0.004, 0.01, 0.05]), np.array([[0, 0, 0], [0, 0, 0], [-30.0, 0, 0], [0, 0, 0]]),
+                         gravity=(1.0, 0.0, 9.81))  # a tilted posture field: the tone opposes its moment
+    ref = simulate(PendulumPlant(), make_ctl(), loading, 0.03, support_s=0.005, record_dt_s=1.5e-3)
+    plant, ctl = PendulumPlant(), make_ctl()
+    tl = timeline(plant.dt, 0.03, loading, support_s=0.005, record_dt_s=1.5e-3)
+    start = loop.set_up(plant, ctl, loading, tl)
+    # the field tips the head forward (+x, beta = 0): alpha = beta + 180° recruits what opposes it
+    assert start.alpha_onset == 180.0 and start.onset_kw == {"alpha_onset_deg": 180.0}
+    assert loop.support_phase(plant, loading, tl, start) is False and plant.support_steps == 10
+    a = loop.onset(plant, ctl, tl, start)
+    res = loop._record_run(plant, ctl, loading, tl, a, 0.4, None)
+    res.meta = loop.run_meta(ctl, tl, start, False)
+    assert len(res.time_s) == tl.n_samples == 21 and ref.meta == res.meta
+    assert ref.meta["mlf_arming_time_s"] == 0.004
+    for f in ("time_s", "head_cg_m", "theta_rad", "alpha_deg", "u_K", "activations", "gravity_m_s2"):
+        np.testing.assert_array_equal(getattr(res, f), getattr(ref, f), err_msg=f)
+
+
+def test_a_run_shorter_than_half_a_step_is_its_onset_sample_in_both_engines():
+    """duration < dt/2: zero steps, one sample (k = 0); the batch engine ends it at its onset."""
+    from neckreflex.model.plant import Plant
+    from neckreflex.sim.batch import Job, PlantPool, simulate_many
+
+    loading = TorsoPulse(np.array([0.0, 0.1]), np.array([[-3.0, 0, 0], [0, 0, 0]]))
+    ref = simulate(Plant(), make_ctl(), loading, 2e-4, support_s=1e-3)
+    (_, got), = simulate_many([Job(make_ctl(), loading, 2e-4, support_s=1e-3)], kernels="numpy",
+                              support_cache={}, pool=PlantPool())
+    assert ref.time_s.tolist() == [0.0] and got.time_s.tolist() == [0.0]
+    np.testing.assert_array_equal(ref.gravity_m_s2, [[3.0, 0.0, 9.81]])
+    for f in ("head_cg_m", "theta_rad", "alpha_deg", "activations", "gravity_m_s2", "qpos"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+    assert got.meta == ref.meta

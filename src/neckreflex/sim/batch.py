@@ -34,7 +34,9 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from neckreflex.sim.loop import RECORDED_BODIES, SUPPORT_CACHE_SIZE, SimResult, SimulationDiverged
+from neckreflex.sim.loop import (RECORDED_BODIES, SimResult, SimulationDiverged, cache_support, onset, part_names,
+                                 run_meta, set_up, support_key)
+from neckreflex.sim.timeline import Timeline, timeline
 
 #: default lock-step batch size (runs per worker stepped together); override with batch_size
 DEFAULT_BATCH_SIZE = 8
@@ -118,14 +120,8 @@ class _Run:
     job: Job
     plant: object
     ctl: object
-    dt: float
-    n_steps: int
-    n_support: int
-    stride: int
-    arm_k: int | None
-    onset_kw: dict
-    alpha_onset: float | None
-    constant: bool
+    tl: Timeline  # the run's schedule (steps, support, stride, arming): the reference loop's
+    start: object  # sim.loop.RunStart: the posture's tone pattern
     g_j211: np.ndarray  # (n_steps + 1, 3) the field at every step (J211), or (1, 3) if constant
     frame: tuple | None = None  # a turning T1: (omega, alpha) (n_steps + 1, 3) each, J211
     support_key: tuple | None = None
@@ -138,15 +134,23 @@ class _Run:
     wall: float = 0.0
     rec: dict = field(default_factory=dict)
 
+    # the schedule's numbers the lock-step loop reads (``run``, ``_plant_failed``)
+    dt = property(lambda self: self.tl.dt)
+    n_steps = property(lambda self: self.tl.n_steps)
+    stride = property(lambda self: self.tl.stride)
+    arm_k = property(lambda self: self.tl.arm_k)
 
-def _field_table(loading, n_steps: int, dt: float) -> np.ndarray:
-    """loading.field(k·dt) for k = 0..n_steps (J211), as the reference loop evaluates it."""
-    if bool(getattr(loading, "constant", False)):
-        return np.asarray(loading.field(0.0), dtype=float).reshape(1, 3)
-    table = getattr(loading, "field_table", None)
-    if table is not None:
-        return np.asarray(table(n_steps, dt), dtype=float).reshape(n_steps + 1, 3)
-    return np.array([np.asarray(loading.field(k * dt), dtype=float) for k in range(n_steps + 1)])
+
+def _field_table(loading, tl: Timeline):
+    """The field on the step grid (J211), ``tl.field_rows`` rows (row ``tl.field_row(k)`` acts at
+    step k), as the reference loop evaluates it, and T1's (omega, alpha) tables for a turning T1
+    (else None)."""
+    if tl.rotating:  # T1 turns: field and rotation on the step grid
+        g_j211, w_tab, al_tab, _ = loading.frame_table(tl.n_steps, tl.dt)
+        return g_j211, (w_tab, al_tab)
+    if tl.constant:
+        return np.asarray(loading.field(0.0), dtype=float).reshape(1, 3), None
+    return np.asarray(loading.field_table(tl.n_steps, tl.dt), dtype=float).reshape(tl.field_rows, 3), None
 
 
 #: batch steps a record ring holds before it is copied into the runs' own arrays
@@ -221,51 +225,22 @@ class _Engine:
         """Start ``job`` in slot i (reset, tone, support or its cached end state, onset)."""
         w0 = _time.perf_counter()
         ctl, loading, dt = job.controller, job.loading, self.dt
-        duration_s, support_s = job.duration_s, job.support_s
-        if not (math.isfinite(duration_s) and duration_s > 0):
-            raise ValueError(f"duration_s must be > 0, got {duration_s}")
-        if not (math.isfinite(support_s) and support_s >= 0):
-            raise ValueError(f"support_s must be >= 0, got {support_s}")
+        tl = timeline(dt, job.duration_s, loading, support_s=job.support_s, record_dt_s=job.record_dt_s)
         if abs(float(ctl.dt) - dt) > 1e-15:
             raise ValueError("every run of a batch needs the same time step")
-        n_steps = int(round(duration_s / dt))
-        n_support = int(round(support_s / dt))
-        stride = max(1, int(round(job.record_dt_s / dt)))
-        onset = getattr(loading, "dynamic_onset_s", 0.0)
-        if onset is not None and not math.isfinite(onset):
-            raise ValueError(f"loading dynamic_onset_s must be finite or None, got {onset}")
-        arm_k = None if onset is None else max(0, math.ceil(onset / dt - 1e-9))
         plant = self.pool.take(dt, job.plant_options)
         try:
-            plant.reset()
-            plant.set_head_support(False)
-            tone_field = getattr(loading, "tone_field", None)
-            alpha_onset = None
-            if tone_field is not None:
-                from neckreflex.control.controller import gravity_opposing_alpha_deg
-
-                alpha_onset = gravity_opposing_alpha_deg(plant.head_neck_vector(), tone_field)
-            onset_kw = {} if alpha_onset is None else {"alpha_onset_deg": alpha_onset}
-            tone = np.array(ctl.reset(-n_support * dt, plant.head_neck_vector(), plant.part_lengths(),
-                                      **onset_kw), dtype=float)
-            frame = None
-            if bool(getattr(loading, "rotating", False)):  # T1 turns: field and rotation on the step grid
-                g_j211, w_tab, al_tab, _ = loading.frame_table(n_steps, dt)
-                frame = (w_tab, al_tab)
-            else:
-                g_j211 = _field_table(loading, n_steps, dt)
-            constant = g_j211.shape[0] == 1
-            plant.set_gravity(g_j211[0] if constant else loading.field(0.0))
-            run = _Run(index, job, plant, ctl, dt, n_steps, n_support, stride, arm_k, onset_kw, alpha_onset,
-                       constant, g_j211, frame)
+            start = set_up(plant, ctl, loading, tl)  # the reference loop's set-up
+            g_j211, frame = _field_table(loading, tl)
+            plant.set_gravity(g_j211[0] if tl.constant else loading.field(0.0))
+            run = _Run(index, job, plant, ctl, tl, start, g_j211, frame)
             support_left = 0
-            if n_support:
+            if tl.n_support:
                 # a pooled plant's model changes only where the fingerprint does not look (gravity,
                 # joint damping): its fingerprint is taken once
                 fp = plant.__dict__.get("_pool_fingerprint") or plant.fingerprint()
                 plant._pool_fingerprint = fp
-                key = (self.kernels, n_support, np.asarray(loading.field(0.0), dtype=float).tobytes(),
-                       tone.tobytes(), fp)
+                key = (self.kernels,) + support_key(tl, loading, start.tone, fp)
                 run.support_key, run.fingerprint = key, fp
                 snap = self.cache.get(key)
                 if snap is not None:
@@ -273,8 +248,8 @@ class _Engine:
                     run.support_restored = True
                 else:
                     plant.set_head_support(True)
-                    plant.set_activations(tone)
-                    support_left = n_support
+                    plant.set_activations(start.tone)
+                    support_left = tl.n_support
         except BaseException:
             self.pool.give(dt, job.plant_options, plant)
             raise
@@ -294,16 +269,14 @@ class _Engine:
         if attached:
             self.pb.release(i)
             self.support.discard(i)
-        if run.n_support:
+        tl = run.tl
+        if tl.n_support:
             if not run.support_restored:
-                if len(self.cache) >= SUPPORT_CACHE_SIZE:
-                    self.cache.pop(next(iter(self.cache)))
-                self.cache[run.support_key] = plant.snapshot(fingerprint=run.fingerprint)
+                cache_support(self.cache, run.support_key, plant.snapshot(fingerprint=run.fingerprint))
             plant.set_head_support(False)
-        a = ctl.reset(0.0, plant.head_neck_vector(), plant.part_lengths(), mlf_armed=run.arm_k == 0,
-                      **run.onset_kw)
+        a = onset(plant, ctl, tl, run.start)  # the reference loop's onset
         run.head0 = plant.head_cg().copy()
-        n_rec = run.n_steps // run.stride + 1
+        n_rec = tl.n_samples
         x0, anc0 = plant.body_frames_raw(self.frame_names)
         run.rec = {
             "head": np.empty((n_rec, 3)), "x": np.empty((n_rec,) + np.shape(x0)),
@@ -323,12 +296,12 @@ class _Engine:
         if run.job.progress is not None:
             run.job.progress(0.0)
         run.wall += _time.perf_counter() - w0
-        if run.n_steps == 0:
+        if tl.n_steps == 0:
             return self._finish(i, run, attached=False)
         self.bc.reset_row(i, ctl)
         plant.set_activations(a)
         self.pb.attach(i, plant)
-        if not run.constant:
+        if not tl.constant:  # rows 1 … n_steps: the steps after onset
             self.pb.set_gravity_table(i, run.g_j211[1:] @ self._W.T, 0)  # signed permutation: exact
         if run.frame is not None:
             self.pb.set_frame_table(i, *run.frame)
@@ -337,15 +310,15 @@ class _Engine:
         if self.direct:
             k = self._k
             self._kk[i] = 0
-            self._stride[i] = run.stride
+            self._stride[i] = tl.stride
             for slot, name in ((k.REC_HEAD, "head"), (k.REC_X, "x"), (k.REC_ANCHOR, "anchor"), (k.REC_THETA, "theta"),
                                (k.REC_ALPHA, "alpha"), (k.REC_UK, "uK"), (k.REC_A, "a"), (k.REC_Q, "q")):
                 self._rec_addr[i, slot] = rec[name].ctypes.data
             self._head0[i] = run.head0
             self._lim[i] = run.job.max_head_displacement_m
-        if run.arm_k is not None and 0 < run.arm_k <= run.n_steps:
-            self._at(self.g + run.arm_k, "arm", i)
-        self._at(self.g + run.n_steps, "finish", i)
+        if tl.arm_step is not None:
+            self._at(self.g + tl.arm_step, "arm", i)
+        self._at(self.g + tl.n_steps, "finish", i)
         return None
 
     def _check_samples(self, run: _Run, r0: int, r1: int) -> None:
@@ -359,7 +332,7 @@ class _Engine:
         if ok.all():
             return
         for r in range(r0 + int(np.argmin(ok)), r1):  # from the first suspect sample, exactly as there
-            t = r * run.stride * run.dt
+            t = run.tl.time(run.tl.sample_step(r))
             head = rec["head"][r]
             if not math.isfinite(np.sum(head)):
                 raise SimulationDiverged(f"simulation diverged at t = {t * 1e3:.1f} ms: head CG position is not finite")
@@ -374,15 +347,13 @@ class _Engine:
     def _flush(self, i: int, run: _Run, k_now: int) -> None:
         """Copy run i's samples with k_flushed < k <= k_now from the ring (and check them)."""
         if self.direct:  # written (and screened) at every step already
-            run.r = k_now // run.stride + 1
+            run.r = run.tl.samples_through(k_now)
             run.k_flushed = k_now
             return
-        s = run.stride
-        k1 = (run.k_flushed // s + 1) * s  # the first sample not yet taken
-        if k1 > k_now:
+        ks = run.tl.sample_steps(after=run.k_flushed, through=k_now)  # the samples not yet taken
+        if not ks.size:
             run.k_flushed = k_now
             return
-        ks = np.arange(k1, k_now + 1, s)
         slots = (run.g0 + ks - 1) % RING  # sample k was written at batch step g0 + k (ring index g - 1)
         r0, r1 = run.r, run.r + ks.size
         ring, rec = self.ring, run.rec
@@ -394,7 +365,7 @@ class _Engine:
         self._check_samples(run, r0, r1)
         if run.job.progress is not None:
             for k in ks.tolist():
-                run.job.progress(k * run.dt)
+                run.job.progress(run.tl.time(k))
 
     def _finish(self, i: int, run: _Run, attached: bool):
         w0 = _time.perf_counter()
@@ -402,27 +373,20 @@ class _Engine:
             self.pb.release(i)
         self.main[i] = False
         self.slots[i] = None
-        plant, r, rec = run.plant, run.r, run.rec
+        plant, r, rec, tl = run.plant, run.r, run.rec, run.tl
         names = RECORDED_BODIES
         try:
             R_all, p_all = plant.frames_from_raw(self.frame_names, rec["x"][:r], rec["anchor"][:r])
             n_parts = rec["a"].shape[1]
-            g = run.g_j211
-            ks = np.arange(0, run.n_steps + 1, run.stride)[:r]
-            rec_g = np.repeat(g, r, axis=0) if run.constant else g[ks]
+            rec_g = run.g_j211[tl.field_row(tl.sample_steps()[:r])]  # the field of each sample's step
             res = SimResult(
-                time_s=np.array([round(k * run.dt, 9) for k in ks.tolist()]), head_cg_m=rec["head"][:r],
+                time_s=tl.sample_times()[:r], head_cg_m=rec["head"][:r],
                 body_R={b: R_all[:, j] for j, b in enumerate(names)},
                 body_pos_m={b: p_all[:, j] for j, b in enumerate(self.frame_names)},
                 theta_rad=rec["theta"][:r], alpha_deg=rec["alpha"][:r], u_K=rec["uK"][:r],
                 activations=rec["a"][:r], gravity_m_s2=rec_g, qpos=rec["q"][:r],
-                part_names=tuple(getattr(getattr(plant, "parts", None), "names", ()))
-                or tuple(f"part_{j}" for j in range(n_parts)),
-                dt_s=run.dt, support_s=run.n_support * run.dt, wall_s=0.0,
-                meta={"alpha_onset_deg": getattr(getattr(run.ctl, "state", None), "alpha_onset_deg", run.alpha_onset),
-                      "support_restored": run.support_restored,
-                      "mlf_arming_time_s": None if run.arm_k is None or run.arm_k > run.n_steps
-                      else round(run.arm_k * run.dt, 9)},
+                part_names=part_names(plant, n_parts), dt_s=tl.dt, support_s=tl.support_s, wall_s=0.0,
+                meta=run_meta(run.ctl, tl, run.start, run.support_restored),
             )
         finally:
             self.pool.give(run.dt, run.job.plant_options, plant)
