@@ -345,6 +345,7 @@ def _record_run(plant: PlantLike, controller, loading, tl: Timeline, a, max_head
     # rotation on the step grid; the plant adds the rotating frame's inertial forces each step
     if tl.rotating:
         f_tab, w_tab, al_tab, _ = loading.frame_table(tl.n_steps, tl.dt)
+    arm_step = tl.arm_step
     r = 0
     for k in range(tl.n_steps + 1):
         t = tl.time(k)
@@ -357,7 +358,7 @@ def _record_run(plant: PlantLike, controller, loading, tl: Timeline, a, max_head
             plant.set_gravity(g_now)
         if k:
             hnv, L, Ld = plant.head_neck_vector(), plant.part_lengths(), plant.part_velocities()
-            if k == tl.arm_step:
+            if k == arm_step:
                 controller.arm_mlf(t, L)
             try:
                 a = controller.step(t, hnv, L, Ld)
