@@ -15,8 +15,8 @@ Timeline of a run:
 2. ``t = 0``: loading onset. The support vanishes; the controller is reset with the onset
    state (head–neck direction). MLF is armed (L0 = the part lengths then) at the loading's
    declared ``dynamic_onset_s`` (SPEC §3.2): at t = 0 for a head drop, at the first non-zero
-   sample of a pulse, never for static gravity. A loading that declares nothing is treated
-   as dynamic from t = 0.
+   sample of a pulse, never for static gravity (``sim.loading.LoadingBase``'s default: t = 0;
+   every loading declares it, :class:`neckreflex.sim.loading.Loading`).
 3. ``t ∈ (0, duration_s]``: every step, the controller reads the plant's sensors at ``t`` and
    returns activations, which act over ``[t, t + dt)`` (over ``[0, dt)`` the onset activation
    returned by ``reset``).
