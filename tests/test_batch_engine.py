@@ -1,10 +1,11 @@
 """The lock-step batch engine (sim/batch.py) against the reference loop (sim/loop.py).
 
-* numpy kernels: every run of a batch equals the reference run bit for bit;
-* any kernels: a run's result does not depend on the batch it ran in (B, order, neighbours);
 * compiled kernels: equal to the reference within the documented round-off bound
   (docs/architecture.md, "Fast paths": ROUNDOFF_BOUND below), for a head drop, an upright run
-  and a pulse run (plus a run of another mode and length in the same batch).
+  and a pulse run (plus a run of another mode and length in the same batch);
+* a run's result does not depend on the batch it ran in (B, order, neighbours): bit for bit;
+* where the compiled kernels cannot be used, every run takes the reference loop: bit for bit
+  the reference (``kernels="reference"``, and the default when ``kernels.available()`` is false).
 """
 
 from __future__ import annotations
@@ -88,15 +89,31 @@ def _max_diff(a, b, f):
     return float(np.max(np.abs(x - y)))
 
 
-def test_numpy_kernels_equal_the_reference_bit_for_bit(scenarios, reference):
-    """Head drop, upright, pulse and a fourth run of another length in one batch of 3 (the fourth
-    takes the slot of the first to finish): each equals its reference run exactly."""
-    for ref, got, s in zip(reference, _batch(scenarios, 3, "numpy"), scenarios):
+def test_without_the_compiled_kernels_every_run_is_the_reference_bit_for_bit(scenarios, reference, monkeypatch,
+                                                                              capsys):
+    """Head drop, upright, pulse and a fourth run of another length: asked for the reference
+    loop, or by default where the compiled kernels cannot be used (one note says so), each run
+    equals its reference run exactly."""
+    import neckreflex._numba as nb
+    from neckreflex.sim.batch import default_kernels
+
+    for ref, got, s in zip(reference, _batch(scenarios, 3, "reference"), scenarios):
         _assert_identical(ref, got, s.name)
+    monkeypatch.setattr(kernels, "available", lambda: False)
+    monkeypatch.setattr(nb, "_NOTED", set())
+    capsys.readouterr()
+    assert default_kernels() == "reference"
+    for ref, got, s in zip(reference, _batch(scenarios, 3, None), scenarios):
+        _assert_identical(ref, got, s.name)
+    got = run_scenario(scenarios[0]).result  # one run alone: the reference loop too
+    _assert_identical(reference[0], got, "run_scenario")
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("note:")]
+    assert len(err) == 1 and "reference loop" in err[0], err
 
 
-@pytest.mark.parametrize("kernels_name", ["numpy", pytest.param("numba", marks=needs_numba)])
-def test_a_run_does_not_depend_on_its_batch(scenarios, kernels_name):
+@needs_numba
+def test_a_run_does_not_depend_on_its_batch(scenarios):
+    kernels_name = "numba"
     alone = [_batch([s], 1, kernels_name)[0] for s in scenarios]
     together = _batch(scenarios, 4, kernels_name)
     order = [2, 0, 3, 1]
@@ -152,11 +169,13 @@ def test_full_length_runs_within_the_bound_and_the_references_own_round_off():
             assert d <= max(10.0 * own, bound * 1e-3), f"{s.name}: {f} differs by {d:.3g}, the reference's own {own:.3g}"
 
 
-def test_support_phase_restored_from_the_cache_equals_simulated():
+@pytest.mark.parametrize("kernels_name", ["reference", pytest.param("numba", marks=needs_numba)])
+def test_support_phase_restored_from_the_cache_equals_simulated(kernels_name):
     cfg = ControllerConfig(mode="KMLF")
     jobs = [Job(ReflexController(cfg, 5e-4), TransverseGravity(90.0), 0.03, support_s=0.02) for _ in range(2)]
     cache = {}
-    res = [r for _, r in simulate_many(jobs, batch_size=1, kernels="numpy", support_cache=cache, pool=PlantPool())]
+    res = [r for _, r in simulate_many(jobs, batch_size=1, kernels=kernels_name, support_cache=cache,
+                                       pool=PlantPool())]
     assert [r.meta["support_restored"] for r in res] == [False, True]
     _assert_identical(res[0], res[1], "restored support phase")
 
@@ -171,7 +190,7 @@ class _NanAfter(TransverseGravity):
 
 
 @pytest.mark.filterwarnings("ignore:MuJoCo:RuntimeWarning")
-@pytest.mark.parametrize("kernels_name", ["numpy", pytest.param("numba", marks=needs_numba)])
+@pytest.mark.parametrize("kernels_name", ["reference", pytest.param("numba", marks=needs_numba)])
 @pytest.mark.parametrize("case", ["displacement", "nan"])
 def test_divergence_is_reported_as_the_reference_reports_it(case, kernels_name):
     cfg = ControllerConfig(mode="KMLF")
@@ -230,55 +249,50 @@ def _plant_states(n=3, seed=0):
     return p, a, L, V, q
 
 
-def test_row_kernels_equal_the_single_run_laws():
-    from neckreflex.model.hill import HillRows
-    from neckreflex.model.passive import PassiveRows
-
-    p, a, L, V, q = _plant_states()
-    hr, pr = HillRows(3, p.hill.n), PassiveRows(3, p.model.nv)
-    for i in range(3):
-        hr.set_row(i, p.hill)
-        pr.set_row(i, p.passive)
-    F, b = hr.compute(a, L, V)
-    q[1] = 0.01 * np.sign(q[1])  # one row on the linear core
-    mom, dmdq = pr.elastic(q)
-    assert pr.linear.tolist() == [False, True, False]
-    for i in range(3):
-        f1, b1 = p.hill.compute(a[i], L[i], V[i])
-        np.testing.assert_array_equal(F[i], f1)
-        np.testing.assert_array_equal(b[i], b1)
-        m1, d1 = p.passive.elastic(q[i])
-        np.testing.assert_array_equal(mom[i], m1)
-        np.testing.assert_array_equal(dmdq[i], d1)
-
-
 @needs_numba
 def test_compiled_force_laws_equal_numpy_to_an_ulp():
-    """The compiled Hill law and passive joints do numpy's arithmetic in numpy's order; they can
+    """The compiled Hill law and passive joints (``kernels._hill_one``, ``_passive_row``, here
+    through their row entry points with ``Plant.batch_view``'s constants) do the reference's
+    numpy arithmetic (``HillBank.compute``, ``PassiveJoints.elastic``) in its order; they can
     differ only where numpy's exp/expm1 are not the C library's (AVX-512 builds): by an ulp."""
-    from neckreflex.model.hill import HillRows
-    from neckreflex.model.passive import PassiveRows
-
     p, a, L, V, q = _plant_states(seed=1)
-    hr, pr = HillRows(3, p.hill.n), PassiveRows(3, p.model.nv)
-    for i in range(3):
-        hr.set_row(i, p.hill)
-        pr.set_row(i, p.passive)
-    F, b = (x.copy() for x in hr.compute(a, L, V))
-    mom, dmdq = (x.copy() for x in pr.elastic(q))
-    F2, b2 = np.zeros_like(F), np.zeros_like(b)
-    kernels.hill_rows(a, L, V, hr._inv_lref, hr._inv_scale, hr.f_max, hr._slope_scale,
-                      np.ascontiguousarray(hr._damping[:, 0]), F2, b2)
-    m2, d2, lin = np.zeros_like(mom), np.zeros_like(dmdq), np.zeros(3, dtype=bool)
-    kernels.passive_rows(q, pr.q_rest, pr.k, pr._on_min, pr._on, pr._inv_th, pr._amp, m2, d2, lin)
+    q[1] = 0.01 * np.sign(q[1])  # one row on the linear core
+    v = p.batch_view()
+    rows = lambda x: np.ascontiguousarray(np.broadcast_to(x, (3,) + np.shape(x)))  # noqa: E731
+    F2, b2 = np.zeros_like(L), np.zeros_like(L)
+    kernels.hill_rows(a, L, V, rows(v.hill_inv_lref), rows(v.hill_inv_scale), rows(v.hill_fmax),
+                      rows(v.hill_slope_scale), np.full(3, v.hill_damping), F2, b2)
+    m2, d2, lin = np.zeros_like(q), np.zeros_like(q), np.zeros(3, dtype=bool)
+    kernels.passive_rows(q, rows(v.passive_q_rest), rows(v.passive_k), rows(v.passive_onset_min),
+                         rows(v.passive_onset), rows(v.passive_inv_theta), rows(v.passive_amp), m2, d2, lin)
     libm = all(np.exp(x) == math.exp(x) for x in np.linspace(-40, 12, 997)) and \
         all(np.expm1(x) == math.expm1(x) for x in np.linspace(0, 12, 997))
-    for x, y in ((F, F2), (b, b2), (mom, m2), (dmdq, d2)):
-        if libm:
-            np.testing.assert_array_equal(x, y)
-        else:  # pragma: no cover - AVX-512 numpy
-            np.testing.assert_allclose(x, y, rtol=4e-16, atol=0)
-    assert lin.tolist() == pr.linear.tolist()
+    linear = []
+    for i in range(3):
+        F, b = p.hill.compute(a[i], L[i], V[i])
+        mom, dmdq = p.passive.elastic(q[i])
+        linear.append(p.passive.linear)
+        for x, y in ((F, F2[i]), (b, b2[i]), (mom, m2[i]), (dmdq, d2[i])):
+            if libm:
+                np.testing.assert_array_equal(x, y)
+            else:  # pragma: no cover - AVX-512 numpy
+                np.testing.assert_allclose(x, y, rtol=4e-16, atol=0)
+    assert lin.tolist() == linear == [False, True, False]
+
+
+def test_warning_record_layout_is_checked():
+    """The compiled plant checks read MuJoCo's warning counts at kernels.WARNING_STRIDE bytes:
+    this MuJoCo's MjData.warning passes, another layout fails with a message naming it."""
+    from neckreflex.model.batch import check_warning_layout
+
+    p = Plant()
+    number = p.data.warning.number
+    check_warning_layout(number)
+    assert number.strides[0] == kernels.WARNING_STRIDE
+    # counts 4 or 16 bytes apart, or 8-byte counts
+    for bad in (np.zeros(7, dtype=np.int32), np.zeros((7, 4), dtype=np.int32)[:, 1], np.zeros(7, dtype=np.int64)):
+        with pytest.raises(RuntimeError, match="WARNING_STRIDE"):
+            check_warning_layout(bad)
 
 
 @needs_numba

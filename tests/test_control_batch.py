@@ -1,4 +1,4 @@
-"""The batched controller (control/batch.py) equals ReflexController row by row, bit for bit."""
+"""The batched controller (control/batch.py, compiled) equals ReflexController row by row, bit for bit."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from neckreflex.control import ControllerConfig, ReflexController
-from neckreflex.control.batch import BatchReflexController, structure
+from neckreflex.control.batch import BatchReflexController, available, structure
 
 DT = 5e-4
+pytestmark = pytest.mark.skipif(not available(), reason="the compiled step needs numba (NUMBA_DISABLE_JIT unset)")
 
 
 def _inputs(seed: int, n_steps: int, n: int = 188):
@@ -46,17 +47,9 @@ CASES = {
 }
 
 
-try:
-    import numba  # noqa: F401
-    COMPILED = [False, True]
-except ImportError:  # pragma: no cover
-    COMPILED = [False]
-
-
-@pytest.mark.parametrize("compiled", COMPILED)
 @pytest.mark.parametrize("case", sorted(CASES))
 @pytest.mark.parametrize("output", ["activation", "excitation", "neural"])
-def test_rows_equal_single_controllers(case, output, compiled):
+def test_rows_equal_single_controllers(case, output):
     cfgs = [ControllerConfig(**c) for c in CASES[case]]
     B = len(cfgs) + 1  # one row more: a second run joins row 0 later (rows join at any time)
     n_steps = 700
@@ -85,7 +78,7 @@ def test_rows_equal_single_controllers(case, output, compiled):
             if g - start[r] == k_arm:
                 singles[r].arm_mlf(data[r][0][k_arm], data[r][2][k_arm])
                 batch.arm_row(r, singles[r])
-        A = batch.step(H_b, L_b, V_b, compiled=compiled)
+        A = batch.step(H_b, L_b, V_b)
         for r in range(B):
             k = g - start[r]
             if k < 0:
@@ -117,8 +110,7 @@ def test_structure_mismatch_refused():
         b.reset_row(0, other)
 
 
-@pytest.mark.parametrize("compiled", COMPILED)
-def test_subnormal_flush_per_row(compiled):
+def test_subnormal_flush_per_row():
     """The reference flushes |N| < 1e-200 to 0 every 1024 of its own steps; so does each row."""
     cfg = ControllerConfig(mode="KMLF", a_min=0.0)
     s = ReflexController(cfg, DT)
@@ -130,6 +122,6 @@ def test_subnormal_flush_per_row(compiled):
     b.reset_row(0, s)
     for k in range(1, 1030):
         a = s.step(k * DT, h, L, np.zeros(188))
-        A = b.step(h[None], L[None], np.zeros((1, 188)), compiled=compiled)
+        A = b.step(h[None], L[None], np.zeros((1, 188)))
         np.testing.assert_array_equal(A[0], a)
     assert not math.isnan(A[0, 0])

@@ -61,23 +61,28 @@ def notes(r) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------- numba (13-15)
-def test_13_numba_disable_jit_runs_the_numpy_kernels_with_the_same_results(tmp_path):
+def test_13_numba_disable_jit_runs_the_reference_loop_with_its_results(tmp_path):
     """NUMBA_DISABLE_JIT=1: numba would run the kernels as Python, where their pointer
-    intrinsics cannot run; the run takes the numpy kernels instead, bit for bit their results."""
+    intrinsics cannot run; the run takes the reference loop instead, said in one note line, and
+    writes bit for bit the files of the reference loop run where numba compiles."""
     off = run(["simulate", "--out", "off", *SHORT], tmp_path, env={"NUMBA_DISABLE_JIT": "1"})
     assert off.returncode == 0, off.stderr
     assert "Traceback" not in off.stderr and "error:" not in off.stderr, off.stderr
-    ref = run(["simulate", "--out", "numpy", *SHORT], tmp_path, env={"NECKREFLEX_KERNELS": "numpy"},
-              drop=("NUMBA_DISABLE_JIT",))
+    n = notes(off)
+    assert len(n) == 1 and "NUMBA_DISABLE_JIT" in n[0] and "reference loop" in n[0], off.stderr
+    # the reference loop in a process where the compiled kernels can be used (the engine told to
+    # take the reference loop, as run_scenario(engine="reference") does)
+    script = ("import sys, runpy\n"
+              "from neckreflex.model import kernels\n"
+              "assert kernels.available(), kernels.unavailable_reason\n"
+              "import neckreflex.sim.batch as b\n"
+              "b.default_kernels = lambda: 'reference'\n"
+              f"sys.argv = ['neckreflex', 'simulate', '--out', 'ref', *{list(map(str, SHORT))!r}]\n"
+              "runpy.run_module('neckreflex', run_name='__main__', alter_sys=True)\n")
+    ref = run([], tmp_path, python=script, drop=("NUMBA_DISABLE_JIT",))
     assert ref.returncode == 0, ref.stderr
     for name in ("kinematics.csv", "activations.csv"):
-        assert (tmp_path / "off" / name).read_bytes() == (tmp_path / "numpy" / name).read_bytes(), name
-    # asking for the compiled kernels explicitly under it: the same fallback, said in one line
-    both = run(["simulate", "--out", "asked", *SHORT], tmp_path,
-               env={"NUMBA_DISABLE_JIT": "1", "NECKREFLEX_KERNELS": "numba"})
-    assert both.returncode == 0, both.stderr
-    assert len(notes(both)) == 1 and "NUMBA_DISABLE_JIT" in notes(both)[0], both.stderr
-    assert (tmp_path / "asked" / "kinematics.csv").read_bytes() == (tmp_path / "numpy" / "kinematics.csv").read_bytes()
+        assert (tmp_path / "off" / name).read_bytes() == (tmp_path / "ref" / name).read_bytes(), name
 
 
 @pytest.mark.slow
@@ -95,7 +100,7 @@ def test_14_no_writable_numba_cache_compiles_without_one_with_a_note(tmp_path):
     before = sorted(str(p.relative_to(pkg)) for p in pkg.rglob("*"))
     r = run(["simulate", "--out", "o", *SHORT], work, timeout=300,
             env={"PYTHONPATH": str(pkg), "HOME": str(home), "PYTHONDONTWRITEBYTECODE": "1"},
-            drop=("NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "NUMBA_DISABLE_JIT", "NECKREFLEX_KERNELS"))
+            drop=("NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "NUMBA_DISABLE_JIT"))
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr and "error:" not in r.stderr, r.stderr
     n = notes(r)
@@ -112,7 +117,7 @@ def test_15_a_corrupted_numba_cache_is_recompiled_not_an_unpickling_error(tmp_pa
     it rewrote load again in the run after it (no note)."""
     cache = tmp_path / "numba-cache"
     env = {"NUMBA_CACHE_DIR": str(cache)}
-    drop = ("NUMBA_DISABLE_JIT", "NECKREFLEX_KERNELS")
+    drop = ("NUMBA_DISABLE_JIT",)
     first = run(["simulate", "--out", "a", *SHORT], tmp_path, env=env, drop=drop, timeout=300)
     assert first.returncode == 0, first.stderr
     data = sorted(cache.rglob("*.nbc"))

@@ -261,13 +261,14 @@ def test_translation_only_pulse_never_touches_the_rotation_path(monkeypatch):
     monkeypatch.setattr(rotating.FrameForces, "apply", boom)
     t, a = _pulse_arrays(101)
     pulse = TorsoPulse(t, a, source="plain")
-    for kernels in ("numpy", "numba"):
+    for kernels in ("reference", "numba"):
         (_, res), = list(simulate_many([Job(_ctl(), pulse, 0.05)], batch_size=1, kernels=kernels, support_cache={}))
         assert not isinstance(res, BaseException), res
 
 
 def test_rotating_pulse_batch_engine_equals_the_reference_loop():
-    """numpy kernels: bit for bit; compiled kernels: within round-off (docs/architecture.md)."""
+    """The engine's reference loop (where numba cannot be used): bit for bit; compiled kernels:
+    within round-off (docs/architecture.md)."""
     from neckreflex.model.plant import Plant
     from neckreflex.sim.batch import Job, simulate_many
 
@@ -278,14 +279,14 @@ def test_rotating_pulse_batch_engine_equals_the_reference_loop():
     pulse = TorsoPulse(t, a, gravity=(0.0, 0.0, 9.81), omega=w, source="rot")
     ref = simulate(Plant(dt=DT), _ctl(), pulse, 0.1)
     got = {}
-    for kernels in ("numpy", "numba"):
+    for kernels in ("reference", "numba"):
         jobs = [Job(_ctl(), pulse, 0.1), Job(_ctl(), TorsoPulse(t, a, source="plain"), 0.1)]
         for i, res in simulate_many(jobs, batch_size=2, kernels=kernels, support_cache={}):
             assert not isinstance(res, BaseException), res
             if i == 0:
                 got[kernels] = res
-    assert np.array_equal(got["numpy"].head_cg_m, ref.head_cg_m)
-    assert np.array_equal(got["numpy"].activations, ref.activations)
+    assert np.array_equal(got["reference"].head_cg_m, ref.head_cg_m)
+    assert np.array_equal(got["reference"].activations, ref.activations)
     assert np.max(np.abs(got["numba"].head_cg_m - ref.head_cg_m)) < 1e-9
     # rotation changes the response: this is not the translation-only run
     plain = simulate(Plant(dt=DT), _ctl(), TorsoPulse(t, a, source="plain"), 0.1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -90,6 +91,37 @@ class ControllerState:
     alpha_K_deg: float = math.nan  # KF's load-sharing angle (= alpha_deg but for the antagonist/vector forms)
     dx_prev: float = 0.0  # horizontal deviation of the head–neck vector at the last step, m (vector KF)
     dy_prev: float = 0.0
+
+
+class ControllerConstants(NamedTuple):
+    """The numbers :meth:`ReflexController.step` uses besides its state
+    (:meth:`ReflexController.constants`): what a batch of controllers (``control/batch.py``) takes
+    from each row's controller, so that no other module reads the controller's private
+    attributes. Arrays are (n_parts,) unless said (the controller's own: do not write them).
+    The gains and the floor are those of the current run: ``reset`` sets them, ``arm_mlf``
+    sets the gains again (strain feedback scales them by L0)."""
+
+    nodes: np.ndarray  # (9, n) tuning weights w_i at the 45° grid from −180° (TuningTable.part_tables)
+    slopes: np.ndarray  # (8, n) their differences per interval
+    a_min: np.ndarray  # tone level a_min per part
+    E1: np.ndarray  # stage 1 factor exp(−dt/T_ne)
+    C1: np.ndarray  # (1 + E1)/2: stage 2's input held at the mean of stage 1's
+    Ea: np.ndarray  # stage 2 factors exp(−dt/T_na_act), exp(−dt/T_na_deact)
+    Ed: np.ndarray
+    pick_min: bool  # stage 2 picks the smaller of the two updates (T_na_act <= T_na_deact)
+    k_theta: float
+    k_thetadot: float
+    beta_threshold2: float  # the alpha dead band on the horizontal deviation, squared (m²)
+    kf: int  # the KF formulation (KF_INDEX): 0 rectified, 1 antagonist, 2 vector
+    kf_threshold2: float  # the vector form's dead band on |k_theta dh + k_thetadot dh'|, squared
+    inv_h0: float  # 1/|h0| (the vector form's normalisation; set by reset)
+    gain_L: np.ndarray  # MLF length and velocity gains per part (zero for uncontrolled parts)
+    gain_Ldot: np.ndarray
+    floor: np.ndarray  # the tone floor a_min·w(alpha) the excitation is held above
+    use_K: bool  # the mode's loops: KF, MLF, neither (passive)
+    use_ML: bool
+    passive: bool
+    follow: bool  # the floor follows alpha(t − T_K) (tone_pattern = "follow")
 
 
 class ReflexController:
@@ -223,6 +255,17 @@ class ReflexController:
         self._w_alpha = math.nan
         self._wf_alpha = math.nan
         self._bind(st)
+
+    def constants(self) -> ControllerConstants:
+        """The controller's constants of the current run (:class:`ControllerConstants`)."""
+        n = self.n_parts
+        return ControllerConstants(
+            nodes=self._nodes, slopes=self._slopes, a_min=self._amin, E1=self._E1, C1=self._C1, Ea=self._Ea,
+            Ed=self._Ed, pick_min=self._pick is np.minimum, k_theta=self._kth, k_thetadot=self._kthd,
+            beta_threshold2=self._thr2, kf=self._kf, kf_threshold2=self._thrK2, inv_h0=self._inv_h0,
+            gain_L=np.broadcast_to(self._gL, (n,)), gain_Ldot=np.broadcast_to(self._gLd, (n,)), floor=self._lo,
+            use_K=self._use_K, use_ML=self._use_ML, passive=self._passive,
+            follow=self.config.tone_pattern == "follow")
 
     # -- recorded quantities ---------------------------------------------------------------------
     @property

@@ -25,16 +25,22 @@ AVX-512), the force laws are bit-identical to numpy; elsewhere they differ by at
 call. The fast path's results are held to the reference within the bound of
 docs/architecture.md ("Fast paths").
 
-numba is optional: without it, or under ``NUMBA_DISABLE_JIT`` (``available()`` false), the batch
-uses the numpy references. Compiled functions are cached on disk (numba ``cache=True``), so a
+numba is a dependency; where it cannot be used (it does not import, or ``NUMBA_DISABLE_JIT`` is
+set: ``available()`` false) the engine runs each job through the reference loop instead
+(``sim.batch.default_kernels``). Compiled functions are cached on disk (numba ``cache=True``), so a
 process compiles them once per installation (≈ 10–20 s) and later loads them in about a second;
 with no writable cache folder, or an unreadable cache entry, they are compiled instead, with a
 ``note:`` line (``neckreflex._numba``).
+
+The batch kernels take their many arrays as named tuples (:class:`HillConsts`,
+:class:`PassiveRows`, :class:`Sparsity`, :class:`Groups`, :class:`SolveWork`, :class:`Sensors`),
+filled by name in ``model/batch.py``: no two lines in two files must agree on an order.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,6 +64,83 @@ _ECC_SLOPE0 = _ECC_S / ((0.0 + FV_B) * (0.0 + FV_B))  # the eccentric slope at v
 def available() -> bool:
     """Whether the compiled kernels can be used (numba imports, and NUMBA_DISABLE_JIT is unset)."""
     return _numba is not None
+
+
+class HillConsts(NamedTuple):
+    """The Hill law's constants of every row (B, n_elements) (``Plant.batch_view``'s hill_*)."""
+
+    inv_lref: np.ndarray
+    inv_scale: np.ndarray
+    fmax: np.ndarray
+    slope_scale: np.ndarray
+    damping: np.ndarray  # (B,)
+
+
+class PassiveRows(NamedTuple):
+    """The passive joints of every row (B, nv): constants (``Plant.batch_view``'s passive_*;
+    per side (B, 2, nv)) and the state the kernels update."""
+
+    q_rest: np.ndarray
+    k: np.ndarray
+    on_min: np.ndarray
+    on: np.ndarray
+    inv_th: np.ndarray
+    amp: np.ndarray
+    c_phys: np.ndarray  # the physical joint damping
+    moment: np.ndarray  # out: the elastic moment
+    dmdq: np.ndarray  # out: its slope
+    linear: np.ndarray  # (B,) bool, out: on the linear core
+    was_linear: np.ndarray  # (B,) bool: on it at the last step
+    ddamp: np.ndarray  # each row's dof_damping as the model holds it
+
+
+class Sparsity(NamedTuple):
+    """A MuJoCo sparse (CSR) pattern: the tendon Jacobian's or the mass matrix's."""
+
+    rownnz: np.ndarray
+    rowadr: np.ndarray
+    colind: np.ndarray
+
+
+class Groups(NamedTuple):
+    """:func:`tendon_groups`: the tendons ordered by the DOF range they cover."""
+
+    order: np.ndarray
+    start: np.ndarray
+    col0: np.ndarray
+    width: np.ndarray
+
+
+class SolveWork(NamedTuple):
+    """Work arrays of :func:`solve_row_grouped` (A: (B, nv, nv), one per row)."""
+
+    A: np.ndarray
+    X: np.ndarray  # (ntendon, nv)
+    D: np.ndarray  # (nv, nv)
+    ints: np.ndarray  # (5,) int32: BLAS sizes
+    dbls: np.ndarray  # (2,) ones: BLAS alpha, beta
+    chars: np.ndarray  # ('L', 'N') uint8: BLAS uplo, trans
+    f: np.ndarray  # (nv,)
+
+
+class Sensors(NamedTuple):
+    """What :func:`sense_rows` reads (indices) and writes (every other field, per row)."""
+
+    sum_idx: np.ndarray  # (n_parts, k) each part's elements, padded with the zero column
+    sids: np.ndarray  # (2,) the head CG and T1 sites
+    W: np.ndarray  # WORLD_TO_J211
+    L: np.ndarray  # (B, ne + 1) tendon lengths and a zero column
+    V: np.ndarray
+    Q: np.ndarray  # (B, nv) qpos
+    S: np.ndarray  # (B, 2, 3) the two sites, world
+    L_parts: np.ndarray
+    V_parts: np.ndarray
+    H: np.ndarray  # (B, 3) head-neck vector, J211
+    state: np.ndarray  # (B,) int8: 0 fine, 1 non-finite, 2 MuJoCo's bad-state warnings
+    bids: np.ndarray
+    jids: np.ndarray
+    XM: np.ndarray
+    XA: np.ndarray
 
 
 def _hill_one(a, L, V, inv_lref, inv_scale, fmax, slope_scale, d):
@@ -96,7 +179,7 @@ def _hill_one(a, L, V, inv_lref, inv_scale, fmax, slope_scale, d):
 
 
 def _hill_rows(a, L, V, inv_lref, inv_scale, fmax, slope_scale, damping, F, b):
-    """HillRows.compute: every row, every element."""
+    """HillBank.compute of every row (a test entry point of :func:`_hill_one`)."""
     B, n = L.shape
     for r in range(B):
         d = damping[r]
@@ -139,7 +222,7 @@ def _passive_row(r, q, q_rest, k, on_min, on, inv_th, amp, moment, dmdq):
 
 
 def _passive_rows(q, q_rest, k, on_min, on, inv_th, amp, moment, dmdq, linear):
-    """PassiveRows.elastic: every row."""
+    """PassiveJoints.elastic of every row (a test entry point of :func:`_passive_row`)."""
     for r in range(q.shape[0]):
         linear[r] = _passive_row(r, q, q_rest, k, on_min, on, inv_th, amp, moment, dmdq)
 
@@ -196,10 +279,21 @@ def _implicit_solve(ten_J, rownnz, rowadr, colind, b, dt, M, dof_damping, qfrc_s
 # them; the batch holds the plant objects (and so the buffers) while the row is attached. One
 # call then serves every row, instead of a numpy call per row and array.
 
+#: the arrays whose addresses a row's table holds, by name (``(owner, attribute)``: "d" MjData,
+#: "m" MjModel; "warning": the count of the first bad-state warning, mjWARN_BADQPOS); ADDR_<NAME>
+#: is the column of each (model/batch.py fills the table from this list, by name)
+ADDR_FIELDS = (("d", "ten_length"), ("d", "ten_velocity"), ("d", "qpos"), ("d", "ctrl"), ("d", "qfrc_applied"),
+               ("m", "dof_damping"), ("d", "ten_J"), ("d", "qfrc_smooth"), ("d", "qfrc_constraint"), ("d", "qacc"),
+               ("d", "site_xpos"), ("d", "warning"), ("d", "xmat"), ("d", "xanchor"), ("d", "actuator_force"),
+               ("d", "qfrc_actuator"), ("d", "qfrc_passive"), ("d", "qfrc_bias"), ("d", "M"))
 ADDR_TEN_LENGTH, ADDR_TEN_VELOCITY, ADDR_QPOS, ADDR_CTRL, ADDR_QFRC_APPLIED, ADDR_DOF_DAMPING, ADDR_TEN_J, \
     ADDR_QFRC_SMOOTH, ADDR_QFRC_CONSTRAINT, ADDR_QACC, ADDR_SITE_XPOS, ADDR_WARNING, ADDR_XMAT, ADDR_XANCHOR, \
-    ADDR_ACTUATOR_FORCE, ADDR_QFRC_ACTUATOR, ADDR_QFRC_PASSIVE, ADDR_QFRC_BIAS, ADDR_M = range(19)
-N_ADDR = 19
+    ADDR_ACTUATOR_FORCE, ADDR_QFRC_ACTUATOR, ADDR_QFRC_PASSIVE, ADDR_QFRC_BIAS, ADDR_M = range(len(ADDR_FIELDS))
+N_ADDR = len(ADDR_FIELDS)
+#: bytes from one MuJoCo warning record's ``number`` to the next (mjWarningStat: int lastinfo, int
+#: number); ADDR_WARNING points at the first of the three bad-state warnings' counts.
+#: model/batch.py checks it against MjData.warning at every attach (check_warning_layout).
+WARNING_STRIDE = 8
 
 
 def _f64(addr, n):  # the n float64 at addr (replaced by a compiled view when numba is there)
@@ -214,15 +308,20 @@ def _i32_at(addr):
     return ctypes.c_int32.from_address(int(addr)).value
 
 
-def _forces_rows(rows, adr, a_part, elem_part, L, V, Q, inv_lref, inv_scale, fmax, slope_scale, damping,
-                 q_rest, k, on_min, on, inv_th, amp, moment, dmdq, linear, was_linear, c_phys, ddamp, dt, b,
-                 rownnz, rowadr, colind):
+def _forces_rows(rows, adr, a_part, elem_part, L, V, Q, hill, pas, dt, b, jsp):
     """Muscle forces and passive moments of ``rows`` (Plant._step_fast's first half): ctrl = −F,
     qfrc_applied = M_passive, dof_damping = c + K_t·dt where the tangent stiffness changed; and
     what mj_fwdActuation and the first lines of mj_fwdAcceleration compute for these plants
     (tendon actuators of gain 1, no bias, gear 1, no limits: PlantBatch checks it):
     actuator_force = ctrl, qfrc_actuator = Σ_t ten_J_tᵀ·actuator_force_t (per tendon, in order),
-    qfrc_smooth = qfrc_passive − qfrc_bias + qfrc_applied + qfrc_actuator."""
+    qfrc_smooth = qfrc_passive − qfrc_bias + qfrc_applied + qfrc_actuator.
+
+    ``hill``: :class:`HillConsts`, ``pas``: :class:`PassiveRows`, ``jsp``: the tendon Jacobian's
+    :class:`Sparsity`; b (B, ne) gets the Hill law's velocity slopes."""
+    inv_lref, inv_scale, fmax, slope_scale, damping = hill.inv_lref, hill.inv_scale, hill.fmax, hill.slope_scale, \
+        hill.damping
+    rownnz, rowadr, colind = jsp.rownnz, jsp.rowadr, jsp.colind
+    moment, dmdq, ddamp, c_phys = pas.moment, pas.dmdq, pas.ddamp, pas.c_phys
     ne, nv = L.shape[1], Q.shape[1]
     nnz = rowadr[-1] + rownnz[-1]
     for r in rows:
@@ -235,19 +334,19 @@ def _forces_rows(rows, adr, a_part, elem_part, L, V, Q, inv_lref, inv_scale, fma
             ctrl[j] = -f
             force[j] = -f
             b[r, j] = sl
-        lin = _passive_row(r, Q, q_rest, k, on_min, on, inv_th, amp, moment, dmdq)
+        lin = _passive_row(r, Q, pas.q_rest, pas.k, pas.on_min, pas.on, pas.inv_th, pas.amp, moment, dmdq)
         qfrc = _f64(adr[r, ADDR_QFRC_APPLIED], nv)
         for j in range(nv):
             qfrc[j] = moment[r, j]
-        if not (lin and was_linear[r]):  # tangent stiffness changed: the implicit damping follows
+        if not (lin and pas.was_linear[r]):  # tangent stiffness changed: the implicit damping follows
             damp = _f64(adr[r, ADDR_DOF_DAMPING], nv)
             for j in range(nv):
                 x = dmdq[r, j] * -dt
                 x += c_phys[r, j]
                 damp[j] = x
                 ddamp[r, j] = x
-        linear[r] = lin
-        was_linear[r] = lin
+        pas.linear[r] = lin
+        pas.was_linear[r] = lin
         tJ = _f64(adr[r, ADDR_TEN_J], nnz)
         qa = _f64(adr[r, ADDR_QFRC_ACTUATOR], nv)
         for j in range(nv):
@@ -272,7 +371,7 @@ def _forces_rows(rows, adr, a_part, elem_part, L, V, Q, inv_lref, inv_scale, fma
 def tendon_groups(rownnz, rowadr, colind):
     """The tendons grouped by the DOF range their Jacobian row covers (every row must be a
     contiguous range: the levels a muscle crosses), for the blocked assembly of
-    :func:`_implicit_solve_grouped`: (order, start, col0, width) int arrays, or None where a row
+    :func:`_implicit_solve_grouped`: :class:`Groups` (order, start, col0, width), or None where a row
     is not a contiguous range."""
     groups: dict = {}
     for t in range(len(rownnz)):
@@ -286,8 +385,8 @@ def tendon_groups(rownnz, rowadr, colind):
     keys = sorted(groups, key=lambda k: (-k[1], k[0]))
     order = np.array([t for k in keys for t in groups[k]], dtype=np.int64)
     start = np.cumsum([0] + [len(groups[k]) for k in keys]).astype(np.int64)
-    return (order, start, np.array([k[0] for k in keys], dtype=np.int64),
-            np.array([k[1] for k in keys], dtype=np.int64))
+    return Groups(order, start, np.array([k[0] for k in keys], dtype=np.int64),
+                  np.array([k[1] for k in keys], dtype=np.int64))
 
 
 def _chol_solve_upper(U, x):
@@ -377,13 +476,17 @@ def _implicit_solve_grouped(ten_J, rowadr, order, gstart, gcol0, gwidth, b, dt, 
             qacc[i] = np.nan
 
 
-def _solve_row_grouped(r, adr, rownnz, rowadr, order, gstart, gcol0, gwidth, b, dt, ddamp, A, X, D, ints, dbls,
-                       chars, M_rownnz, M_rowadr, M_colind, constrained, f):
-    """:func:`_solve_row` with the blocked assembly (:func:`_implicit_solve_grouped`)."""
+def _solve_row_grouped(r, adr, jsp, groups, b, dt, ddamp, msp, work, constrained):
+    """:func:`_solve_row` with the blocked assembly (:func:`_implicit_solve_grouped`); ``jsp``,
+    ``msp``: the tendon Jacobian's and the mass matrix's :class:`Sparsity`, ``groups``:
+    :class:`Groups`, ``work``: :class:`SolveWork`."""
+    rownnz, rowadr = jsp.rownnz, jsp.rowadr
+    M_rownnz, M_rowadr, M_colind = msp.rownnz, msp.rowadr, msp.colind
+    f = work.f
     nv = ddamp.shape[1]
     nnz = rowadr[-1] + rownnz[-1]
     Ms = _f64(adr[r, ADDR_M], M_rowadr[-1] + M_rownnz[-1])
-    Mr = A[r]
+    Mr = work.A[r]
     for i in range(nv):
         for j in range(i, nv):
             Mr[i, j] = 0.0
@@ -397,15 +500,18 @@ def _solve_row_grouped(r, adr, rownnz, rowadr, order, gstart, gcol0, gwidth, b, 
         if not constrained:
             qc[j] = 0.0
         f[j] = qs[j] + qc[j]
-    _implicit_solve_grouped(_f64(adr[r, ADDR_TEN_J], nnz), rowadr, order, gstart, gcol0, gwidth, b[r], dt, Mr,
-                            ddamp[r], f, _f64(adr[r, ADDR_QACC], nv), X, D, ints, dbls, chars)
+    _implicit_solve_grouped(_f64(adr[r, ADDR_TEN_J], nnz), rowadr, groups.order, groups.start, groups.col0,
+                            groups.width, b[r], dt, Mr, ddamp[r], f, _f64(adr[r, ADDR_QACC], nv), work.X, work.D,
+                            work.ints, work.dbls, work.chars)
 
 
-def _solve_row(r, adr, rownnz, rowadr, colind, b, dt, ddamp, A, J, Jb, M_rownnz, M_rowadr, M_colind,
-               constrained):
+def _solve_row(r, adr, jsp, b, dt, ddamp, A, J, Jb, msp, constrained):
     """The implicit step of row r: qacc (see implicit_solve), with the mass matrix read from
     MuJoCo's own (d.M, CSR lower triangle: what mj_fullM copies) and f = qfrc_smooth
-    (+ qfrc_constraint where a constraint is active; set to zero where none is)."""
+    (+ qfrc_constraint where a constraint is active; set to zero where none is). ``jsp``,
+    ``msp``: the tendon Jacobian's and the mass matrix's :class:`Sparsity`."""
+    rownnz, rowadr, colind = jsp.rownnz, jsp.rowadr, jsp.colind
+    M_rownnz, M_rowadr, M_colind = msp.rownnz, msp.rowadr, msp.colind
     nv = ddamp.shape[1]
     nnz = rowadr[-1] + rownnz[-1]
     Ms = _f64(adr[r, ADDR_M], M_rowadr[-1] + M_rownnz[-1])
@@ -480,12 +586,15 @@ def _record_rows(rows, k, stride, rec, S, t1, W, XM, XA, Q, theta, alpha, uK, A,
     return flagged
 
 
-def _sense_rows(rows, adr, sum_idx, sids, W, L, V, Q, S, L_parts, V_parts, H, state, bids, jids, XM, XA):
+def _sense_rows(rows, adr, sn):
     """After mj_step1: gather each row's tendon lengths/velocities, qpos and the two sensor sites;
     part sums ((e1 + e2) + e3, as Plant._sum_parts), the head–neck vector (J211), and the
     checks of Plant.step: state[r] = 0 fine, 1 non-finite qpos, 2 MuJoCo's bad-state warnings;
-    and the recorded bodies' xmat rows and joint anchors (Plant.body_frames_raw). Returns how many
-    rows failed the checks."""
+    and the recorded bodies' xmat rows and joint anchors (Plant.body_frames_raw). ``sn``:
+    :class:`Sensors`. Returns how many rows failed the checks."""
+    sum_idx, sids, W, L, V, Q, S = sn.sum_idx, sn.sids, sn.W, sn.L, sn.V, sn.Q, sn.S
+    L_parts, V_parts, H, state, bids, jids, XM, XA = sn.L_parts, sn.V_parts, sn.H, sn.state, sn.bids, sn.jids, \
+        sn.XM, sn.XA
     ne, nv = L.shape[1] - 1, Q.shape[1]
     nsite_needed = max(sids[0], sids[1]) + 1
     failed = 0
@@ -532,7 +641,7 @@ def _sense_rows(rows, adr, sum_idx, sids, W, L, V, Q, S, L_parts, V_parts, H, st
             st = 1
         else:
             w = adr[r, ADDR_WARNING]
-            if _i32_at(w) != 0 or _i32_at(w + 8) != 0 or _i32_at(w + 16) != 0:
+            if _i32_at(w) != 0 or _i32_at(w + WARNING_STRIDE) != 0 or _i32_at(w + 2 * WARNING_STRIDE) != 0:
                 st = 2
         state[r] = st
         if st:
@@ -638,14 +747,9 @@ if _numba is not None:  # pragma: no branch
     sense_rows = _jit(_sense_rows)
     record_rows = _jit(_record_rows)
     frame_wrench_row = _jit(_frame_wrench_row)
-else:  # the same functions, interpreted (slow; only for tests of the code itself)
-    hill_rows, passive_rows, implicit_solve = _hill_rows, _passive_rows, _implicit_solve
-    forces_rows, solve_row, sense_rows = _forces_rows, _solve_row, _sense_rows
-    implicit_solve_grouped = solve_row_grouped = None  # needs the compiled BLAS calls
-    record_rows = _record_rows
-    frame_wrench_row = _frame_wrench_row
 
 
 __all__ = ["available", "hill_rows", "passive_rows", "implicit_solve", "implicit_solve_grouped", "tendon_groups",
            "forces_rows", "solve_row", "solve_row_grouped", "sense_rows", "record_rows",
-           "frame_wrench_row"]
+           "frame_wrench_row", "HillConsts", "PassiveRows", "Sparsity", "Groups", "SolveWork", "Sensors",
+           "ADDR_FIELDS", "N_ADDR", "WARNING_STRIDE"]

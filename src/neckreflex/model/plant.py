@@ -21,6 +21,7 @@ import math
 import numbers
 import warnings
 from dataclasses import asdict, dataclass, fields
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -190,6 +191,45 @@ def _packaged_model(dt: float, meshes: bool):
     if got is None:
         got = _PACKAGED[key] = build_model(None, dt=dt, meshes=meshes)
     return copy.copy(got[0]), got[1]
+
+
+class BatchView(NamedTuple):
+    """What a lock-step batch (``model/batch.py: PlantBatch``) reads of one :class:`Plant`
+    (:meth:`Plant.batch_view`): the plant's own objects and arrays (not copies: read them, do not
+    write them), so that no other module reads the plant's private attributes."""
+
+    model: object  # its MjModel (the batch writes ctrl, qfrc_applied, dof_damping through MuJoCo's arrays)
+    data: object  # its MjData
+    dt: float
+    integrator: str
+    n_parts: int
+    n_elements: int
+    elem_part: np.ndarray  # (n_elements,) the part of each muscle element
+    part_members: np.ndarray  # (n_parts, k) each part's elements in summation order, padded with n_elements
+    site_head: int  # site ids of the head CG and the T1 centre (head_neck_vector, head_cg)
+    site_t1: int
+    ten_J_sparsity: tuple  # (rownnz, rowadr, colind) of the tendon Jacobian
+    frame_body_ids: np.ndarray  # body ids of ``frame_bodies`` (body_frames_raw's xmat rows)
+    frame_joint_ids: np.ndarray  # their joints' ids (body_frames_raw's anchors)
+    # the Hill law of every element (HillBank), as it computes it
+    hill_fmax: np.ndarray
+    hill_inv_lref: np.ndarray  # 1 / L_ref
+    hill_inv_scale: np.ndarray  # 1 / (v_max L_ref)
+    hill_slope_scale: np.ndarray  # F_max / (v_max L_ref)
+    hill_damping: float
+    # the passive joints (PassiveJoints): per side (0: negative, 1: positive) onsets, 1/theta, amplitudes
+    passive_k: np.ndarray
+    passive_q_rest: np.ndarray
+    passive_onset: np.ndarray  # (2, nv)
+    passive_inv_theta: np.ndarray  # (2, nv)
+    passive_amp: np.ndarray  # (2, nv)
+    passive_onset_min: np.ndarray  # (nv,)
+    joint_damping: np.ndarray  # (nv,) the physical joint damping c (dof_damping = c + K_t dt)
+    # the state the plant keeps between steps besides MuJoCo's
+    passive_linear: bool
+    passive_dmdq: np.ndarray
+    activations: np.ndarray  # (n_parts,) what the next step applies (a copy)
+    dirty: bool  # the next step runs mj_step1 first
 
 
 class Plant:
@@ -435,6 +475,12 @@ class Plant:
             self._frame_forces = FrameForces(self.model, self.data, self.info.t1_world)
         self._frame_motion = (w, al)
 
+    @property
+    def frame_forces(self):
+        """The inertial forces of a turning T1 (``rotating.FrameForces``, made by the first
+        :meth:`set_frame_motion`), or None."""
+        return self._frame_forces
+
     def set_head_support(self, on: bool):
         self.data.eq_active[self._eq] = bool(on)
         self._dirty = True
@@ -448,6 +494,44 @@ class Plant:
             j = int(np.flatnonzero(~((a >= 0.0) & (a <= 1.0)))[0])
             raise ValueError(f"activation of part {self.parts.names[j]} (index {j}) is {a[j]}: must be in [0, 1]")
         a.take(self._elem_part, out=self._a_elem)
+
+    def batch_view(self, frame_bodies=()) -> BatchView:
+        """The plant as a lock-step batch steps it (:class:`BatchView`; ``frame_bodies``: the
+        bodies whose frames the batch records, as :meth:`body_frames_raw` takes them)."""
+        if tuple(frame_bodies):
+            bids, _, _, _, jids = self._frames_index(tuple(frame_bodies))
+        else:
+            bids = jids = ()
+        members = [[int(e)] for e in self._el_first]
+        for parts_k, elems_k in self._el_more:
+            for j, e in zip(parts_k.tolist(), elems_k.tolist()):
+                members[j].append(e)
+        ne = self.info.n_elements
+        kmax = max(len(e) for e in members)
+        pj, hb = self.passive, self.hill
+        return BatchView(
+            model=self.model, data=self.data, dt=self.dt, integrator=self.integrator,
+            n_parts=self.info.n_parts, n_elements=ne, elem_part=np.asarray(self._elem_part),
+            part_members=np.array([e + [ne] * (kmax - len(e)) for e in members], dtype=np.intp),
+            site_head=int(self._sid_head), site_t1=int(self._sid_t1),
+            ten_J_sparsity=(self.model.ten_J_rownnz, self.model.ten_J_rowadr, self.model.ten_J_colind),
+            frame_body_ids=np.asarray(bids, dtype=np.int64), frame_joint_ids=np.asarray(jids, dtype=np.int64),
+            hill_fmax=hb.f_max, hill_inv_lref=hb._inv_lref, hill_inv_scale=hb._inv_scale,
+            hill_slope_scale=hb._slope_scale, hill_damping=float(hb.params.damping),
+            passive_k=pj.k, passive_q_rest=pj.q_rest, passive_onset=pj._on, passive_inv_theta=pj._inv_th,
+            passive_amp=pj._amp, passive_onset_min=pj._on_min, joint_damping=self._c_phys,
+            passive_linear=bool(pj.linear), passive_dmdq=pj.dmdq, activations=self._a_elem[self._el_first],
+            dirty=bool(self._dirty))
+
+    def end_batch(self, activations, passive_linear: bool, passive_dmdq, dirty: bool) -> None:
+        """A lock-step batch hands the plant back (after stepping its MuJoCo state): the values
+        the plant keeps between steps are set from the batch's (activations per part, the passive
+        joints' tangent, whether the kinematics are stale); the gravity from the model's."""
+        np.asarray(activations, dtype=float).take(self._elem_part, out=self._a_elem)
+        self.passive.linear = bool(passive_linear)
+        self.passive.dmdq[:] = passive_dmdq
+        self._gravity_j211 = WORLD_TO_J211 @ np.array(self.model.opt.gravity)  # WORLD_TO_J211 is its own inverse
+        self._dirty = bool(dirty)
 
     @property
     def time(self) -> float:

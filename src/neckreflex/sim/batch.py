@@ -15,10 +15,10 @@ of the package :class:`~neckreflex.model.plant.Plant` and
 A run's result does not depend on the batch it ran in, nor on B: every row of every batched
 operation is the single run's operation on that run's numbers (elementwise loops, one BLAS
 call per matrix, one MuJoCo call per run), so results are bit for bit those of B = 1 whatever
-else is in the batch. With the numpy kernels they are also bit for bit those of the reference
-loop :func:`simulate`; the compiled kernels (``kernels="numba"``, the default where numba
-imports) sum some terms in another order and agree with it within the documented round-off
-bound (docs/architecture.md, "Fast paths"; both tested in tests/test_batch_engine.py).
+else is in the batch. The compiled kernels (numba) sum some terms in another order than the
+reference loop :func:`simulate` and agree with it within the documented round-off bound
+(docs/architecture.md, "Fast paths"; both tested in tests/test_batch_engine.py). Where they
+cannot be used (numba missing, ``NUMBA_DISABLE_JIT``), every run takes the reference loop.
 
 Runs batch together when their controllers share a structure (mode, delays, output, tone rule:
 ``control.batch.structure``) and their plants a time step; :func:`simulate_many` groups them.
@@ -94,22 +94,24 @@ _POOL = PlantPool()
 _SUPPORT_CACHE: dict = {}
 
 
+#: what :func:`simulate_many` can run on: the compiled kernels, or the reference loop per run
+KERNELS = ("numba", "reference")
+
+
 def default_kernels() -> str:
     """``"numba"`` where the compiled kernels can be used (numba imports, ``NUMBA_DISABLE_JIT``
-    unset), else ``"numpy"`` (the same results, slower); ``NECKREFLEX_KERNELS`` overrides, except
-    that ``numba`` where they cannot be used falls back to ``numpy`` with a ``note:`` line."""
+    unset), else ``"reference"``: every run then takes the reference loop
+    (:func:`neckreflex.sim.loop.simulate`; the same results as ``engine="reference"``, slower),
+    said once per process in a ``note:`` line."""
     from neckreflex.model import kernels
 
-    want = os.environ.get("NECKREFLEX_KERNELS", "").strip().lower()
-    if want == "numba" and not kernels.available():
-        from neckreflex._numba import note
+    if kernels.available():
+        return "numba"
+    from neckreflex._numba import note
 
-        note("kernels", f"NECKREFLEX_KERNELS=numba, but the compiled kernels cannot be used "
-             f"({kernels.unavailable_reason}); using the numpy kernels (the same results, slower)")
-        return "numpy"
-    if want in ("numpy", "numba"):
-        return want
-    return "numba" if kernels.available() else "numpy"
+    note("kernels", f"the compiled kernels cannot be used ({kernels.unavailable_reason}); every run takes "
+         "the reference loop (the same results as engine='reference', slower)")
+    return "reference"
 
 
 @dataclass
@@ -177,10 +179,9 @@ class _Engine:
         self.dt = float(first.controller.dt)
         template = pool.take(self.dt, first.plant_options)
         self.frame_names = RECORDED_BODIES + ("torso",)
-        self.pb = pb = PlantBatch(template, B, kernels=kernels, frame_bodies=self.frame_names)
+        self.pb = pb = PlantBatch(template, B, frame_bodies=self.frame_names)
         pool.give(self.dt, first.plant_options, template)
         self.bc = BatchReflexController(first.controller, B)
-        self._compiled = kernels == "numba"
         self.slots: list[_Run | None] = [None] * B
         self._W = WORLD_TO_J211
         self._t1 = template.info.t1_world
@@ -190,9 +191,8 @@ class _Engine:
         self.main = np.zeros(B, dtype=bool)
         self._main_col = self.main[:, None]
         n = pb.n_parts
-        # recording: the compiled kernels write each sample into its run's arrays at once; the
-        # numpy path keeps a ring of RING steps that each run copies its samples from
-        self.direct = kernels == "numba"
+        # recording: the compiled kernels write each sample into its run's arrays at once
+        self.direct = True
         if self.direct:
             from neckreflex.model import kernels as _k
 
@@ -440,12 +440,8 @@ class _Engine:
         self.pool.give(run.dt, run.job.plant_options, run.plant)
 
     # -- the lock-step loop ----------------------------------------------------------------------
-    def _rows_changed(self) -> None:
-        """The slots' runs changed (one started, ended or failed): the row lists are recomputed."""
-        self._changed = True
-
     def run(self) -> Iterator[tuple[int, object]]:
-        pb, bc, slots, ring = self.pb, self.bc, self.slots, self.ring
+        pb, bc, slots = self.pb, self.bc, self.slots
         direct = self.direct
         active: list[int] = []
         active_ra = main_ra = np.zeros(0, dtype=np.int64)
@@ -492,7 +488,7 @@ class _Engine:
             if direct:
                 if main_ra.size:
                     # the main rows' controllers, their activations straight into the plants' input
-                    A = bc.step(pb.H, pb.L_parts, pb.V_parts, compiled=True, rows=main_ra, out=pb.activations)
+                    A = bc.step(pb.H, pb.L_parts, pb.V_parts, rows=main_ra, out=pb.activations)
                     if self._k.record_rows(main_ra, self._kk, self._stride, self._rec_addr, pb._S, self._t1_c,
                                            self._W_c, pb.XM, pb.XA, pb._Q, bc.theta_rad, bc.alpha_deg, bc.u_K, A,
                                            self._head0, self._lim, self._rstat):
@@ -502,27 +498,6 @@ class _Engine:
                             r = (g - run.g0) // run.stride
                             try:
                                 self._check_samples(run, r, r + 1)
-                            except SimulationDiverged as exc:
-                                self._drop(i, run, attached=True)
-                                done.append((run.index, exc))
-            else:
-                A = bc.step(pb.H, pb.L_parts, pb.V_parts, compiled=False)  # every row; the main rows' are used
-                np.copyto(pb.activations, A, where=self._main_col)
-                c = (g - 1) % RING
-                ring["head"][c] = pb.head_world
-                ring["x"][c] = pb.XM
-                ring["anchor"][c] = pb.XA
-                ring["theta"][c] = bc.theta_rad
-                ring["alpha"][c] = bc.alpha_deg
-                ring["uK"][c] = bc.u_K
-                ring["a"][c] = A
-                ring["q"][c] = pb._Q
-                if g % RING == 0:
-                    for i in active:
-                        run = slots[i]
-                        if run is not None and self.main[i]:
-                            try:
-                                self._flush(i, run, g - run.g0)
                             except SimulationDiverged as exc:
                                 self._drop(i, run, attached=True)
                                 done.append((run.index, exc))
@@ -575,22 +550,56 @@ def simulate_many(jobs: Sequence[Job], *, batch_size: int | None = None, kernels
 
     Runs are grouped by controller structure and time step; each group runs in batches of
     ``batch_size`` (default :data:`DEFAULT_BATCH_SIZE`, at most the group's size). ``kernels``:
-    ``"numpy"`` or ``"numba"`` (default :func:`default_kernels`). Plants come from ``pool``
-    (default: this process's), head-support end states from ``support_cache`` (default: this
-    process's; a phase met before is restored, not simulated, as in :func:`simulate`)."""
+    ``"numba"`` (the compiled kernels) or ``"reference"`` (each run alone through
+    :func:`neckreflex.sim.loop.simulate`, in order); default :func:`default_kernels`. Plants come
+    from ``pool`` (default: this process's), head-support end states from ``support_cache``
+    (default: this process's; a phase met before is restored, not simulated, as in
+    :func:`simulate`)."""
     from neckreflex.control.batch import structure
 
     kernels = kernels or default_kernels()
+    if kernels not in KERNELS:
+        raise ValueError(f"kernels must be one of {KERNELS}, got {kernels!r}")
+    if kernels == "numba":
+        from neckreflex.model import kernels as _k
+
+        if not _k.available():
+            kernels = default_kernels()  # says so once, and runs the reference loop
     B = DEFAULT_BATCH_SIZE if batch_size is None else int(batch_size)
     if B < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     pool = pool or _POOL
     cache = _SUPPORT_CACHE if support_cache is None else support_cache
+    if kernels == "reference":
+        yield from _reference_runs(jobs, pool, cache)
+        return
     groups: dict = {}
     for index, job in enumerate(jobs):
         groups.setdefault(structure(job.controller), []).append((index, job))
     for group in groups.values():
         yield from _Engine(group, B, kernels, pool, cache).run()
+
+
+def _reference_runs(jobs: Sequence[Job], pool: PlantPool, cache: dict) -> Iterator[tuple[int, object]]:
+    """Each job through the reference loop :func:`simulate` (a pooled plant), in order: what
+    :func:`simulate_many` runs where the compiled kernels cannot be used."""
+    from neckreflex.sim.loop import simulate
+
+    for index, job in enumerate(jobs):
+        dt = float(job.controller.dt)
+        try:
+            plant = pool.take(dt, job.plant_options)
+        except Exception as exc:  # noqa: BLE001 - this run's failure
+            yield index, exc
+            continue
+        try:
+            out = simulate(plant, job.controller, job.loading, job.duration_s, support_s=job.support_s,
+                           record_dt_s=job.record_dt_s, max_head_displacement_m=job.max_head_displacement_m,
+                           progress=job.progress, support_cache=cache)
+        except Exception as exc:  # noqa: BLE001 - this run's failure, not the others'
+            out = exc
+        pool.give(dt, job.plant_options, plant)
+        yield index, out
 
 
 def warm_up(dt: float = 5e-4, kernels: str | None = None) -> None:
@@ -629,4 +638,5 @@ def bare_step_s(dt: float = 5e-4, n_steps: int = 200, repeats: int = 5) -> float
     return float(np.median(times))
 
 
-__all__ = ["Job", "PlantPool", "simulate_many", "default_kernels", "warm_up", "bare_step_s", "DEFAULT_BATCH_SIZE"]
+__all__ = ["Job", "PlantPool", "simulate_many", "default_kernels", "warm_up", "bare_step_s", "DEFAULT_BATCH_SIZE",
+           "KERNELS"]
