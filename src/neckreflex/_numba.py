@@ -16,6 +16,8 @@ Below every other layer: it imports only numba.
 
 from __future__ import annotations
 
+import marshal
+import math
 import sys
 
 
@@ -52,13 +54,22 @@ def note(key: str, text: str) -> None:
         pass
 
 
-def _guard(disp) -> None:
+def _guard(disp, depends=()) -> None:
     """Make the dispatcher's disk cache unable to fail a call: an entry that does not load is
-    recompiled (and saved over, where the index is readable), a save that fails is skipped."""
+    recompiled (and saved over, where the index is readable), a save that fails is skipped.
+    ``depends``: the :func:`jitable` functions of other modules the kernel calls; their code is
+    part of the cache key (numba's own key sees only the kernel's file, so an edited law in
+    another file would otherwise load the stale compiled kernel)."""
     cache = getattr(disp, "_cache", None)
     load, save = getattr(cache, "load_overload", None), getattr(cache, "save_overload", None)
     if load is None or save is None:
         return
+    key = getattr(cache, "_index_key", None)
+    if depends and key is not None:
+        import hashlib
+
+        extra = hashlib.sha256(b"".join(marshal.dumps(f.__code__) for f in depends)).hexdigest()
+        cache._index_key = lambda sig, codegen: key(sig, codegen) + (extra,)
     where = getattr(cache, "cache_path", "?")
 
     def load_overload(sig, target_context):
@@ -79,8 +90,9 @@ def _guard(disp) -> None:
     cache.load_overload, cache.save_overload = load_overload, save_overload
 
 
-def njit(func):
-    """``numba.njit(cache=True, **OPTIONS)(func)``, with the cache fallbacks of the module doc."""
+def njit(func, depends=()):
+    """``numba.njit(cache=True, **OPTIONS)(func)``, with the cache fallbacks of the module doc
+    (``depends``: see :func:`_guard`)."""
     try:
         disp = numba.njit(cache=True, **OPTIONS)(func)
     except RuntimeError as exc:  # "cannot cache function ...: no locator available for file ..."
@@ -90,8 +102,35 @@ def njit(func):
              "compiling the kernels without one: each process compiles them (≈ 20 s). Set NUMBA_CACHE_DIR "
              "to a writable folder to keep them")
         return numba.njit(**OPTIONS)(func)
-    _guard(disp)
+    _guard(disp, depends)
     return disp
 
 
-__all__ = ["numba", "reason", "njit", "note", "OPTIONS"]
+_FMOD = []
+
+
+def jitable(func):
+    """A law written once, as a plain Python function: the reference calls it as it is, and
+    compiled kernels that call it compile it with them (numba's ``register_jitable``; pass it in
+    ``njit(..., depends=)`` when the kernel lives in another module). Where numba cannot be used,
+    the function itself. ``math.fmod`` (which numba lacks) compiles as ``np.fmod`` (LLVM's frem,
+    a libm fmod: exact, as math.fmod is)."""
+    if numba is None:
+        return func
+    from numba.extending import overload, register_jitable
+
+    if not _FMOD:
+        import numpy as np
+
+        @overload(math.fmod)
+        def _fmod(x, y):  # noqa: ARG001 - the types numba gives
+            def impl(x, y):
+                return np.fmod(x, y)
+
+            return impl
+
+        _FMOD.append(_fmod)
+    return register_jitable(func)
+
+
+__all__ = ["numba", "reason", "njit", "jitable", "note", "OPTIONS"]

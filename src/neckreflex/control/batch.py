@@ -20,11 +20,10 @@ where it is not, the engine runs the reference loop instead (``sim.batch.default
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from neckreflex.control.controller import ReflexController
+from neckreflex.control.controller import ReflexController, head_angles, kf_signal
+from neckreflex.control.tuning import locate_deg, wrap_deg
 
 
 def structure(ctl: ReflexController) -> tuple:
@@ -181,30 +180,6 @@ class BatchReflexController:
 OUTPUTS_INDEX = {"activation": 0, "excitation": 1, "neural": 2}
 
 
-# fmod is exact (its result is representable), so np.fmod (numba: LLVM's frem, a libm fmod) and
-# math.fmod agree bit for bit; numba has no math.fmod
-def _wrap_deg(a):  # tuning.wrap_deg
-    y = np.fmod(a + 180.0, 360.0)
-    if y < 0.0:
-        y += 360.0
-    y -= 180.0
-    return 180.0 if y == -180.0 else y
-
-
-def _locate(a):  # TuningTable.locate: interval index and fraction on the 45° grid from −180°
-    p = np.fmod(a + 180.0, 360.0)
-    if p < 0.0:
-        p += 360.0
-    p /= 45.0
-    i = int(p)
-    if i > 7:
-        i = 7
-    return i, p - i
-
-
-_RAD_TO_DEG = 180.0 / math.pi  # math.degrees(x) == x * (180 / pi) (CPython's definition)
-
-
 def _step_rows_py(rows, H, L, V, dt, onset, Sc, P, nodes, slopes, flags, pos, ring_K, ring_s, ring_ML, armed,
                   step_index, a):
     """ReflexController.step element by element, for ``rows`` (the packs by their P_/S_/F_ indices)."""
@@ -224,38 +199,15 @@ def _step_rows_py(rows, H, L, V, dt, onset, Sc, P, nodes, slopes, flags, pos, ri
     pML1 = pML + 1 if pML + 1 < nML1 else 0
     pA1 = pA + 1 if pA + 1 < nK1 else 0
     for r in rows:
-        hx, hy, hz = H[r, 0], H[r, 1], H[r, 2]
-        ox, oy, oz = onset[r, 0], onset[r, 1], onset[r, 2]
-        cx = hy * oz - hz * oy
-        cy = hz * ox - hx * oz
-        cz = hx * oy - hy * ox
-        theta = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), hx * ox + hy * oy + hz * oz)
-        theta_dot = (theta - theta_a[r]) / dt
-        dx = hx - ox
-        dy = hy - oy
-        r2 = dx * dx + dy * dy
-        if r2 > 0.0 and r2 >= thr2[r]:
-            alpha_a[r] = _wrap_deg(math.atan2(dy, dx) * _RAD_TO_DEG + 180.0)
+        theta, theta_dot, dx, dy, alpha = head_angles(H[r, 0], H[r, 1], H[r, 2], onset[r, 0], onset[r, 1],
+                                                      onset[r, 2], theta_a[r], alpha_a[r], thr2[r], dt)
+        alpha_a[r] = alpha
         theta_a[r] = theta
         thetad_a[r] = theta_dot
-        if kf == 0:  # the KF formulations (ReflexController.step)
-            uk = kth[r] * theta + kthd[r] * theta_dot
-            if uk < 0.0:
-                uk = 0.0
-            alphaK_a[r] = alpha_a[r]
-        elif kf == 1:
-            uk = kth[r] * theta + kthd[r] * theta_dot
-            alphaK_a[r] = alpha_a[r]
-            if uk < 0.0:
-                uk = -uk
-                alphaK_a[r] = _wrap_deg(alpha_a[r] + 180.0)
-        else:
-            ex = kth[r] * dx + kthd[r] * ((dx - dxp_a[r]) / dt)
-            ey = kth[r] * dy + kthd[r] * ((dy - dyp_a[r]) / dt)
-            e2 = ex * ex + ey * ey
-            if e2 > 0.0 and e2 >= thrK2[r]:
-                alphaK_a[r] = _wrap_deg(math.atan2(ey, ex) * _RAD_TO_DEG + 180.0)
-            uk = math.sqrt(e2) * inv_h0[r]
+        uk, alpha_K = kf_signal(kf, kth[r], kthd[r], theta, theta_dot, alpha, dx, dy, dxp_a[r], dyp_a[r],
+                                alphaK_a[r], thrK2[r], inv_h0[r], dt)
+        alphaK_a[r] = alpha_K
+        if kf == 2:
             dxp_a[r] = dx
             dyp_a[r] = dy
         step_index[r] += 1
@@ -263,12 +215,12 @@ def _step_rows_py(rows, H, L, V, dt, onset, Sc, P, nodes, slopes, flags, pos, ri
             for j in range(n):
                 a[r, j] = 0.0
             continue
-        i, f = _locate(alphaK_a[r])
+        i, f = locate_deg(alphaK_a[r])
         for j in range(n):
             w[r, j] = slopes[r, i, j] * f + nodes[r, i, j]
         if follow:  # the floor follows alpha(t - T_K)
             ring_alpha[pA, r] = alpha_a[r]
-            i2, f2 = _locate(ring_alpha[pA1, r])
+            i2, f2 = locate_deg(ring_alpha[pA1, r])
             for j in range(n):
                 lo[r, j] = (slopes[r, i2, j] * f2 + nodes[r, i2, j]) * amin[r, j]
         if use_K:
@@ -346,10 +298,8 @@ def available() -> bool:
     return _numba is not None
 
 
-if _numba is not None:
-    _wrap_deg = _jit(_wrap_deg)
-    _locate = _jit(_locate)
-    _step_rows = _jit(_step_rows_py)
+if _numba is not None:  # the laws it calls are written once, in controller.py and tuning.py (jitable)
+    _step_rows = _jit(_step_rows_py, depends=(head_angles, kf_signal, locate_deg, wrap_deg))
 
 
 __all__ = ["BatchReflexController", "structure", "available"]

@@ -16,6 +16,7 @@ import numpy as np
 
 from neckreflex.control.config import KF_FORMULATIONS, ControllerConfig
 from neckreflex.control.parts import PartTable, default_parts
+from neckreflex._numba import jitable
 from neckreflex.control.tuning import TuningTable, wrap_deg
 
 _mul, _add, _sub = np.multiply, np.add, np.subtract
@@ -63,6 +64,55 @@ def gravity_opposing_alpha_deg(head_neck_vector, field_m_s2, *, min_horizontal_m
     if math.hypot(gp[0], gp[1]) <= min_horizontal_m_s2:
         return None
     return round(wrap_deg(math.degrees(math.atan2(gp[1], gp[0])) + 180.0), 9)
+
+
+@jitable
+def head_angles(hx, hy, hz, ox, oy, oz, theta_prev, alpha_prev, thr2, dt):
+    """The head–neck kinematics of one step (SPEC §3.1), for h = (hx, hy, hz) and the onset
+    h0 = (ox, oy, oz): theta = angle(h, h0) (rad), its backward difference theta_dot, the
+    horizontal deviation (dx, dy) = h − h0 and alpha = its azimuth + 180° (deg, in (−180, 180]),
+    held at ``alpha_prev`` while dx² + dy² is below ``thr2`` (the dead band beta_threshold²).
+    Written once: :meth:`ReflexController.step` calls it, the batched controller compiles it."""
+    cx = hy * oz - hz * oy
+    cy = hz * ox - hx * oz
+    cz = hx * oy - hy * ox
+    theta = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), hx * ox + hy * oy + hz * oz)
+    theta_dot = (theta - theta_prev) / dt
+    dx = hx - ox
+    dy = hy - oy
+    r2 = dx * dx + dy * dy
+    alpha = alpha_prev
+    if r2 > 0.0 and r2 >= thr2:
+        alpha = wrap_deg(math.degrees(math.atan2(dy, dx)) + 180.0)
+    return theta, theta_dot, dx, dy, alpha
+
+
+@jitable
+def kf_signal(kf, k_theta, k_thetadot, theta, theta_dot, alpha, dx, dy, dx_prev, dy_prev, alpha_K_prev, thrK2,
+              inv_h0, dt):
+    """KF's signal u_K and load-sharing angle alpha_K (deg) of one step, in the formulation
+    ``kf`` (KF_INDEX, SPEC §3.4): 0 rectified, u_K = max(0, k_theta theta + k_thetadot
+    theta_dot), alpha_K = alpha; 1 antagonist, a negative PD signal recruits the opposite pattern
+    (alpha + 180°); 2 vector, E = k_theta dh + k_thetadot dh' over |h0| (inv_h0), u_K = |E|,
+    alpha_K = azimuth(E) + 180° (held at ``alpha_K_prev`` inside the dead band thrK2). Written
+    once, like :func:`head_angles`."""
+    if kf == 0:
+        uk = k_theta * theta + k_thetadot * theta_dot
+        if uk < 0.0:
+            uk = 0.0
+        return uk, alpha
+    if kf == 1:
+        uk = k_theta * theta + k_thetadot * theta_dot
+        if uk < 0.0:
+            return -uk, wrap_deg(alpha + 180.0)
+        return uk, alpha
+    ex = k_theta * dx + k_thetadot * ((dx - dx_prev) / dt)
+    ey = k_theta * dy + k_thetadot * ((dy - dy_prev) / dt)
+    e2 = ex * ex + ey * ey
+    alpha_K = alpha_K_prev
+    if e2 > 0.0 and e2 >= thrK2:
+        alpha_K = wrap_deg(math.degrees(math.atan2(ey, ex)) + 180.0)
+    return math.sqrt(e2) * inv_h0, alpha_K
 
 
 @dataclass
@@ -502,17 +552,8 @@ class ReflexController:
 
         # Kinematics: theta = angle(h, h0), backward-difference rate, beta/alpha.
         ox, oy, oz = st.onset
-        cx = hy * oz - hz * oy
-        cy = hz * ox - hx * oz
-        cz = hx * oy - hy * ox
-        theta = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), hx * ox + hy * oy + hz * oz)
-        theta_dot = (theta - st.theta_rad) / dt
-        dx = hx - ox
-        dy = hy - oy
-        r2 = dx * dx + dy * dy
-        alpha = st.alpha_deg
-        if r2 > 0.0 and r2 >= self._thr2:
-            alpha = wrap_deg(math.degrees(math.atan2(dy, dx)) + 180.0)
+        theta, theta_dot, dx, dy, alpha = head_angles(hx, hy, hz, ox, oy, oz, st.theta_rad, st.alpha_deg,
+                                                      self._thr2, dt)
         st.theta_rad = theta
         st.theta_dot = theta_dot
         st.alpha_deg = alpha
@@ -520,25 +561,9 @@ class ReflexController:
         st.step_index += 1
         # KF signal and load-sharing angle (SPEC §3.1; the §3.4 formulations)
         kf = self._kf
-        if kf == 0:  # rectified (SPEC §3.1): u_K = max(0, k_theta theta + k_thetadot thetadot)
-            uk = self._kth * theta + self._kthd * theta_dot
-            if uk < 0.0:
-                uk = 0.0
-            alpha_K = alpha
-        elif kf == 1:  # antagonist: a negative PD signal recruits the opposite pattern
-            uk = self._kth * theta + self._kthd * theta_dot
-            alpha_K = alpha
-            if uk < 0.0:
-                uk = -uk
-                alpha_K = wrap_deg(alpha + 180.0)
-        else:  # vector: E = (k_theta dh + k_thetadot dh') / |h0|, u_K = |E|, alpha_K = azimuth(E) + 180
-            ex = self._kth * dx + self._kthd * ((dx - st.dx_prev) / dt)
-            ey = self._kth * dy + self._kthd * ((dy - st.dy_prev) / dt)
-            e2 = ex * ex + ey * ey
-            alpha_K = st.alpha_K_deg
-            if e2 > 0.0 and e2 >= self._thrK2:
-                alpha_K = wrap_deg(math.degrees(math.atan2(ey, ex)) + 180.0)
-            uk = math.sqrt(e2) * self._inv_h0
+        uk, alpha_K = kf_signal(kf, self._kth, self._kthd, theta, theta_dot, alpha, dx, dy, st.dx_prev, st.dy_prev,
+                                st.alpha_K_deg, self._thrK2, self._inv_h0, dt)
+        if kf == 2:
             st.dx_prev = dx
             st.dy_prev = dy
         st.alpha_K_deg = alpha_K

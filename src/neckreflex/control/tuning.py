@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from neckreflex._numba import jitable
 from neckreflex.control.parts import GROUPS, UNCONTROLLED, PartTable, default_parts
 
 #: The tabulated perturbation directions, in the order the shipped CSV lists them.
@@ -44,13 +45,29 @@ DEFAULT_ORIGIN = (
 _GRID = np.arange(-180.0, 180.0 + 1e-9, 45.0)
 
 
+@jitable
 def wrap_deg(angle_deg: float) -> float:
-    """Wrap an angle in degrees to (-180, 180]."""
+    """Wrap an angle in degrees to (-180, 180] (the reference's, and compiled in the batched
+    controller: ``neckreflex._numba.jitable``)."""
     y = math.fmod(angle_deg + 180.0, 360.0)
     if y < 0.0:
         y += 360.0
     y -= 180.0
     return 180.0 if y == -180.0 else y
+
+
+@jitable
+def locate_deg(alpha_deg: float) -> tuple[int, float]:
+    """The tuning lookup: interval index on the 45° grid from −180° and the fraction within it
+    (periodic; :meth:`TuningTable.locate`, and compiled in the batched controller)."""
+    p = math.fmod(alpha_deg + 180.0, 360.0)
+    if p < 0.0:
+        p += 360.0
+    p /= 45.0
+    i = int(p)
+    if i > 7:
+        i = 7
+    return i, p - i
 
 
 def _parse_direction(text: str, source: str) -> int:
@@ -258,15 +275,9 @@ class TuningTable:
         return self._nodes[i] + f * self._slopes[i]
 
     def locate(self, alpha_deg: float) -> tuple[int, float]:
-        """Interval index on the 45° grid from −180° and the fraction within it (periodic)."""
-        p = math.fmod(alpha_deg + 180.0, 360.0)
-        if p < 0.0:
-            p += 360.0
-        p /= 45.0
-        i = int(p)
-        if i > 7:
-            i = 7
-        return i, p - i
+        """Interval index on the 45° grid from −180° and the fraction within it (periodic):
+        :func:`locate_deg`."""
+        return locate_deg(alpha_deg)
 
     def weights_into(self, alpha_deg: float, out: np.ndarray) -> np.ndarray:
         """Fast scalar version of ``weights`` writing into ``out`` (16,)."""
