@@ -353,3 +353,28 @@ def test_packaged_model_copies_equal_a_fresh_compile_and_are_independent():
     for n in names:
         if n not in skip:
             np.testing.assert_array_equal(getattr(b.model, n), getattr(fresh, n), err_msg=n)
+
+
+@needs_numba
+def test_a_kernels_cache_key_follows_the_laws_it_calls_from_other_modules():
+    """numba keys a cached kernel on its own file only; a law written once in another module
+    (``_numba.jitable``) is part of the key through ``njit(depends=)``, so an edited law never
+    loads the stale compiled kernel."""
+    import numba
+
+    import neckreflex._numba as nb
+
+    def law_a(x):
+        return x + 1.0
+
+    def law_b(x):
+        return x + 2.0
+
+    def kernel(x):
+        return x
+
+    keys = []
+    for deps in ((law_a,), (law_b,), (law_a,), ()):
+        d = nb.njit(kernel, depends=deps)
+        keys.append(d._cache._index_key((numba.float64,), d.targetctx.codegen()))
+    assert keys[0] != keys[1] and keys[0] == keys[2] and keys[3] != keys[0]

@@ -5,13 +5,16 @@ cache from breaking a run:
 
 * ``numba`` is None where numba does not import, or where ``NUMBA_DISABLE_JIT`` is set (numba
   then runs the kernels as Python, and the kernels' pointer intrinsics cannot run as Python):
-  the callers use their numpy references, the same results (``reason`` says why);
+  the engine then runs the reference loop, the same results (``reason`` says why). numba is
+  imported on first use of ``numba``/``reason``/:func:`njit`, not with this module;
+* :func:`jitable` marks a law written once as a plain function, for the reference to call and
+  the kernels to compile;
 * :func:`njit` compiles with ``cache=True``; where numba finds no writable cache folder (a
   read-only installation and HOME, ``NUMBA_CACHE_DIR`` unset) it compiles without a cache,
   with one ``note:`` line on stderr; a cache entry that cannot be read (a corrupted or foreign
   ``.nbi``/``.nbc`` file) is recompiled, with one ``note:`` line, instead of failing the run.
 
-Below every other layer: it imports only numba.
+Below every other layer: it imports only numba (and numpy, for math.fmod's compiled form).
 """
 
 from __future__ import annotations
@@ -35,7 +38,25 @@ def _load():
     return numba, None
 
 
-numba, reason = _load()
+_STATE: tuple | None = None
+
+
+def _state() -> tuple:
+    """(numba or None, why not): numba is imported on first use (``neckreflex.control`` and the
+    reference loop import this module without paying for numba's import)."""
+    global _STATE
+    if _STATE is None:
+        _STATE = _load()
+        _register_pending()
+    return _STATE
+
+
+def __getattr__(name: str):  # ``numba`` and ``reason``, loaded on first use
+    if name == "numba":
+        return _state()[0]
+    if name == "reason":
+        return _state()[1]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 _NOTED: set = set()
 
@@ -93,6 +114,7 @@ def _guard(disp, depends=()) -> None:
 def njit(func, depends=()):
     """``numba.njit(cache=True, **OPTIONS)(func)``, with the cache fallbacks of the module doc
     (``depends``: see :func:`_guard`)."""
+    numba = _state()[0]
     try:
         disp = numba.njit(cache=True, **OPTIONS)(func)
     except RuntimeError as exc:  # "cannot cache function ...: no locator available for file ..."
@@ -106,20 +128,28 @@ def njit(func, depends=()):
     return disp
 
 
-_FMOD = []
+_PENDING: list = []
 
 
 def jitable(func):
     """A law written once, as a plain Python function: the reference calls it as it is, and
-    compiled kernels that call it compile it with them (numba's ``register_jitable``; pass it in
-    ``njit(..., depends=)`` when the kernel lives in another module). Where numba cannot be used,
-    the function itself. ``math.fmod`` (which numba lacks) compiles as ``np.fmod`` (LLVM's frem,
-    a libm fmod: exact, as math.fmod is)."""
-    if numba is None:
-        return func
+    compiled kernels that call it compile it with them (numba's ``register_jitable``, done when
+    numba is first used; pass it in ``njit(..., depends=)`` when the kernel lives in another
+    module). Returns ``func`` itself. ``math.fmod`` (which numba lacks) compiles as ``np.fmod``
+    (LLVM's frem, a libm fmod: exact, as math.fmod is)."""
+    _PENDING.append(func)
+    if _STATE is not None:
+        _register_pending()
+    return func
+
+
+def _register_pending() -> None:
+    numba = _STATE[0] if _STATE is not None else None
+    if numba is None or not _PENDING:
+        return
     from numba.extending import overload, register_jitable
 
-    if not _FMOD:
+    if not getattr(_register_pending, "fmod", False):
         import numpy as np
 
         @overload(math.fmod)
@@ -129,8 +159,9 @@ def jitable(func):
 
             return impl
 
-        _FMOD.append(_fmod)
-    return register_jitable(func)
+        _register_pending.fmod = True
+    while _PENDING:
+        register_jitable(_PENDING.pop(0))
 
 
 __all__ = ["numba", "reason", "njit", "jitable", "note", "OPTIONS"]
