@@ -274,10 +274,9 @@ class TuningTable:
         f = (p - i)[..., None]
         return self._nodes[i] + f * self._slopes[i]
 
-    def locate(self, alpha_deg: float) -> tuple[int, float]:
-        """Interval index on the 45° grid from −180° and the fraction within it (periodic):
-        :func:`locate_deg`."""
-        return locate_deg(alpha_deg)
+    #: ``locate(alpha_deg) -> (i, f)``: interval index on the 45° grid from −180° and the
+    #: fraction within it (periodic): :func:`locate_deg` itself (no call layer in the step)
+    locate = staticmethod(locate_deg)
 
     def weights_into(self, alpha_deg: float, out: np.ndarray) -> np.ndarray:
         """Fast scalar version of ``weights`` writing into ``out`` (16,)."""
