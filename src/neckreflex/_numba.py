@@ -5,17 +5,22 @@ cache from breaking a run:
 
 * ``numba`` is None where numba does not import, or where ``NUMBA_DISABLE_JIT`` is set (numba
   then runs the kernels as Python, and the kernels' pointer intrinsics cannot run as Python):
-  the callers use their numpy references, the same results (``reason`` says why);
+  the engine then runs the reference loop, the same results (``reason`` says why). numba is
+  imported on first use of ``numba``/``reason``/:func:`njit`, not with this module;
+* :func:`jitable` marks a law written once as a plain function, for the reference to call and
+  the kernels to compile;
 * :func:`njit` compiles with ``cache=True``; where numba finds no writable cache folder (a
   read-only installation and HOME, ``NUMBA_CACHE_DIR`` unset) it compiles without a cache,
   with one ``note:`` line on stderr; a cache entry that cannot be read (a corrupted or foreign
   ``.nbi``/``.nbc`` file) is recompiled, with one ``note:`` line, instead of failing the run.
 
-Below every other layer: it imports only numba.
+Below every other layer: it imports only numba (and numpy, for math.fmod's compiled form).
 """
 
 from __future__ import annotations
 
+import marshal
+import math
 import sys
 
 
@@ -33,7 +38,25 @@ def _load():
     return numba, None
 
 
-numba, reason = _load()
+_STATE: tuple | None = None
+
+
+def _state() -> tuple:
+    """(numba or None, why not): numba is imported on first use (``neckreflex.control`` and the
+    reference loop import this module without paying for numba's import)."""
+    global _STATE
+    if _STATE is None:
+        _STATE = _load()
+        _register_pending()
+    return _STATE
+
+
+def __getattr__(name: str):  # ``numba`` and ``reason``, loaded on first use
+    if name == "numba":
+        return _state()[0]
+    if name == "reason":
+        return _state()[1]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 _NOTED: set = set()
 
@@ -52,13 +75,22 @@ def note(key: str, text: str) -> None:
         pass
 
 
-def _guard(disp) -> None:
+def _guard(disp, depends=()) -> None:
     """Make the dispatcher's disk cache unable to fail a call: an entry that does not load is
-    recompiled (and saved over, where the index is readable), a save that fails is skipped."""
+    recompiled (and saved over, where the index is readable), a save that fails is skipped.
+    ``depends``: the :func:`jitable` functions of other modules the kernel calls; their code is
+    part of the cache key (numba's own key sees only the kernel's file, so an edited law in
+    another file would otherwise load the stale compiled kernel)."""
     cache = getattr(disp, "_cache", None)
     load, save = getattr(cache, "load_overload", None), getattr(cache, "save_overload", None)
     if load is None or save is None:
         return
+    key = getattr(cache, "_index_key", None)
+    if depends and key is not None:
+        import hashlib
+
+        extra = hashlib.sha256(b"".join(marshal.dumps(f.__code__) for f in depends)).hexdigest()
+        cache._index_key = lambda sig, codegen: key(sig, codegen) + (extra,)
     where = getattr(cache, "cache_path", "?")
 
     def load_overload(sig, target_context):
@@ -79,8 +111,10 @@ def _guard(disp) -> None:
     cache.load_overload, cache.save_overload = load_overload, save_overload
 
 
-def njit(func):
-    """``numba.njit(cache=True, **OPTIONS)(func)``, with the cache fallbacks of the module doc."""
+def njit(func, depends=()):
+    """``numba.njit(cache=True, **OPTIONS)(func)``, with the cache fallbacks of the module doc
+    (``depends``: see :func:`_guard`)."""
+    numba = _state()[0]
     try:
         disp = numba.njit(cache=True, **OPTIONS)(func)
     except RuntimeError as exc:  # "cannot cache function ...: no locator available for file ..."
@@ -90,11 +124,44 @@ def njit(func):
              "compiling the kernels without one: each process compiles them (≈ 20 s). Set NUMBA_CACHE_DIR "
              "to a writable folder to keep them")
         return numba.njit(**OPTIONS)(func)
-    _guard(disp)
+    _guard(disp, depends)
     return disp
 
 
-__all__ = ["numba", "reason", "njit", "note", "OPTIONS"]
+_PENDING: list = []
+
+
+def jitable(func):
+    """A law written once, as a plain Python function: the reference calls it as it is, and
+    compiled kernels that call it compile it with them (numba's ``register_jitable``, done when
+    numba is first used; pass it in ``njit(..., depends=)`` when the kernel lives in another
+    module). Returns ``func`` itself. ``math.fmod`` (which numba lacks) compiles as ``np.fmod``
+    (LLVM's frem, a libm fmod: exact, as math.fmod is)."""
+    _PENDING.append(func)
+    if _STATE is not None:
+        _register_pending()
+    return func
+
+
+def _register_pending() -> None:
+    numba = _STATE[0] if _STATE is not None else None
+    if numba is None or not _PENDING:
+        return
+    from numba.extending import overload, register_jitable
+
+    if not getattr(_register_pending, "fmod", False):
+        import numpy as np
+
+        @overload(math.fmod)
+        def _fmod(x, y):  # noqa: ARG001 - the types numba gives
+            def impl(x, y):
+                return np.fmod(x, y)
+
+            return impl
+
+        _register_pending.fmod = True
+    while _PENDING:
+        register_jitable(_PENDING.pop(0))
 
 
 def cache_compiled(dispatchers) -> None:
@@ -106,7 +173,7 @@ def cache_compiled(dispatchers) -> None:
     2-core VM for each ``neckreflex rate``/``validate``). Anything that is not a dispatcher, or
     where no cache folder can be written, is left as it was (it still works, uncached).
     """
-    if numba is None:
+    if _state()[0] is None:
         return
     for disp in dispatchers:
         if getattr(disp, "_cache", None) is None or not hasattr(disp, "enable_caching"):
@@ -118,3 +185,6 @@ def cache_compiled(dispatchers) -> None:
         except Exception:  # noqa: BLE001 - no locator for a cache folder: stay uncached
             continue
         _guard(disp)
+
+
+__all__ = ["numba", "reason", "njit", "jitable", "note", "OPTIONS", "cache_compiled"]

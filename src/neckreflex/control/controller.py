@@ -10,11 +10,13 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from neckreflex.control.config import KF_FORMULATIONS, ControllerConfig
 from neckreflex.control.parts import PartTable, default_parts
+from neckreflex._numba import jitable
 from neckreflex.control.tuning import TuningTable, wrap_deg
 
 _mul, _add, _sub = np.multiply, np.add, np.subtract
@@ -64,6 +66,55 @@ def gravity_opposing_alpha_deg(head_neck_vector, field_m_s2, *, min_horizontal_m
     return round(wrap_deg(math.degrees(math.atan2(gp[1], gp[0])) + 180.0), 9)
 
 
+@jitable
+def head_angles(hx, hy, hz, ox, oy, oz, theta_prev, alpha_prev, thr2, dt):
+    """The head–neck kinematics of one step (SPEC §3.1), for h = (hx, hy, hz) and the onset
+    h0 = (ox, oy, oz): theta = angle(h, h0) (rad), its backward difference theta_dot, the
+    horizontal deviation (dx, dy) = h − h0 and alpha = its azimuth + 180° (deg, in (−180, 180]),
+    held at ``alpha_prev`` while dx² + dy² is below ``thr2`` (the dead band beta_threshold²).
+    Written once: :meth:`ReflexController.step` calls it, the batched controller compiles it."""
+    cx = hy * oz - hz * oy
+    cy = hz * ox - hx * oz
+    cz = hx * oy - hy * ox
+    theta = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), hx * ox + hy * oy + hz * oz)
+    theta_dot = (theta - theta_prev) / dt
+    dx = hx - ox
+    dy = hy - oy
+    r2 = dx * dx + dy * dy
+    alpha = alpha_prev
+    if r2 > 0.0 and r2 >= thr2:
+        alpha = wrap_deg(math.degrees(math.atan2(dy, dx)) + 180.0)
+    return theta, theta_dot, dx, dy, alpha
+
+
+@jitable
+def kf_signal(kf, k_theta, k_thetadot, theta, theta_dot, alpha, dx, dy, dx_prev, dy_prev, alpha_K_prev, thrK2,
+              inv_h0, dt):
+    """KF's signal u_K and load-sharing angle alpha_K (deg) of one step, in the formulation
+    ``kf`` (KF_INDEX, SPEC §3.4): 0 rectified, u_K = max(0, k_theta theta + k_thetadot
+    theta_dot), alpha_K = alpha; 1 antagonist, a negative PD signal recruits the opposite pattern
+    (alpha + 180°); 2 vector, E = k_theta dh + k_thetadot dh' over |h0| (inv_h0), u_K = |E|,
+    alpha_K = azimuth(E) + 180° (held at ``alpha_K_prev`` inside the dead band thrK2). Written
+    once, like :func:`head_angles`."""
+    if kf == 0:
+        uk = k_theta * theta + k_thetadot * theta_dot
+        if uk < 0.0:
+            uk = 0.0
+        return uk, alpha
+    if kf == 1:
+        uk = k_theta * theta + k_thetadot * theta_dot
+        if uk < 0.0:
+            return -uk, wrap_deg(alpha + 180.0)
+        return uk, alpha
+    ex = k_theta * dx + k_thetadot * ((dx - dx_prev) / dt)
+    ey = k_theta * dy + k_thetadot * ((dy - dy_prev) / dt)
+    e2 = ex * ex + ey * ey
+    alpha_K = alpha_K_prev
+    if e2 > 0.0 and e2 >= thrK2:
+        alpha_K = wrap_deg(math.degrees(math.atan2(ey, ex)) + 180.0)
+    return math.sqrt(e2) * inv_h0, alpha_K
+
+
 @dataclass
 class ControllerState:
     """Everything that evolves in time; ``copy.deepcopy`` gives an independent snapshot."""
@@ -90,6 +141,37 @@ class ControllerState:
     alpha_K_deg: float = math.nan  # KF's load-sharing angle (= alpha_deg but for the antagonist/vector forms)
     dx_prev: float = 0.0  # horizontal deviation of the head–neck vector at the last step, m (vector KF)
     dy_prev: float = 0.0
+
+
+class ControllerConstants(NamedTuple):
+    """The numbers :meth:`ReflexController.step` uses besides its state
+    (:meth:`ReflexController.constants`): what a batch of controllers (``control/batch.py``) takes
+    from each row's controller, so that no other module reads the controller's private
+    attributes. Arrays are (n_parts,) unless said (the controller's own: do not write them).
+    The gains and the floor are those of the current run: ``reset`` sets them, ``arm_mlf``
+    sets the gains again (strain feedback scales them by L0)."""
+
+    nodes: np.ndarray  # (9, n) tuning weights w_i at the 45° grid from −180° (TuningTable.part_tables)
+    slopes: np.ndarray  # (8, n) their differences per interval
+    a_min: np.ndarray  # tone level a_min per part
+    E1: np.ndarray  # stage 1 factor exp(−dt/T_ne)
+    C1: np.ndarray  # (1 + E1)/2: stage 2's input held at the mean of stage 1's
+    Ea: np.ndarray  # stage 2 factors exp(−dt/T_na_act), exp(−dt/T_na_deact)
+    Ed: np.ndarray
+    pick_min: bool  # stage 2 picks the smaller of the two updates (T_na_act <= T_na_deact)
+    k_theta: float
+    k_thetadot: float
+    beta_threshold2: float  # the alpha dead band on the horizontal deviation, squared (m²)
+    kf: int  # the KF formulation (KF_INDEX): 0 rectified, 1 antagonist, 2 vector
+    kf_threshold2: float  # the vector form's dead band on |k_theta dh + k_thetadot dh'|, squared
+    inv_h0: float  # 1/|h0| (the vector form's normalisation; set by reset)
+    gain_L: np.ndarray  # MLF length and velocity gains per part (zero for uncontrolled parts)
+    gain_Ldot: np.ndarray
+    floor: np.ndarray  # the tone floor a_min·w(alpha) the excitation is held above
+    use_K: bool  # the mode's loops: KF, MLF, neither (passive)
+    use_ML: bool
+    passive: bool
+    follow: bool  # the floor follows alpha(t − T_K) (tone_pattern = "follow")
 
 
 class ReflexController:
@@ -223,6 +305,17 @@ class ReflexController:
         self._w_alpha = math.nan
         self._wf_alpha = math.nan
         self._bind(st)
+
+    def constants(self) -> ControllerConstants:
+        """The controller's constants of the current run (:class:`ControllerConstants`)."""
+        n = self.n_parts
+        return ControllerConstants(
+            nodes=self._nodes, slopes=self._slopes, a_min=self._amin, E1=self._E1, C1=self._C1, Ea=self._Ea,
+            Ed=self._Ed, pick_min=self._pick is np.minimum, k_theta=self._kth, k_thetadot=self._kthd,
+            beta_threshold2=self._thr2, kf=self._kf, kf_threshold2=self._thrK2, inv_h0=self._inv_h0,
+            gain_L=np.broadcast_to(self._gL, (n,)), gain_Ldot=np.broadcast_to(self._gLd, (n,)), floor=self._lo,
+            use_K=self._use_K, use_ML=self._use_ML, passive=self._passive,
+            follow=self.config.tone_pattern == "follow")
 
     # -- recorded quantities ---------------------------------------------------------------------
     @property
@@ -459,17 +552,8 @@ class ReflexController:
 
         # Kinematics: theta = angle(h, h0), backward-difference rate, beta/alpha.
         ox, oy, oz = st.onset
-        cx = hy * oz - hz * oy
-        cy = hz * ox - hx * oz
-        cz = hx * oy - hy * ox
-        theta = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), hx * ox + hy * oy + hz * oz)
-        theta_dot = (theta - st.theta_rad) / dt
-        dx = hx - ox
-        dy = hy - oy
-        r2 = dx * dx + dy * dy
-        alpha = st.alpha_deg
-        if r2 > 0.0 and r2 >= self._thr2:
-            alpha = wrap_deg(math.degrees(math.atan2(dy, dx)) + 180.0)
+        theta, theta_dot, dx, dy, alpha = head_angles(hx, hy, hz, ox, oy, oz, st.theta_rad, st.alpha_deg,
+                                                      self._thr2, dt)
         st.theta_rad = theta
         st.theta_dot = theta_dot
         st.alpha_deg = alpha
@@ -477,25 +561,9 @@ class ReflexController:
         st.step_index += 1
         # KF signal and load-sharing angle (SPEC §3.1; the §3.4 formulations)
         kf = self._kf
-        if kf == 0:  # rectified (SPEC §3.1): u_K = max(0, k_theta theta + k_thetadot thetadot)
-            uk = self._kth * theta + self._kthd * theta_dot
-            if uk < 0.0:
-                uk = 0.0
-            alpha_K = alpha
-        elif kf == 1:  # antagonist: a negative PD signal recruits the opposite pattern
-            uk = self._kth * theta + self._kthd * theta_dot
-            alpha_K = alpha
-            if uk < 0.0:
-                uk = -uk
-                alpha_K = wrap_deg(alpha + 180.0)
-        else:  # vector: E = (k_theta dh + k_thetadot dh') / |h0|, u_K = |E|, alpha_K = azimuth(E) + 180
-            ex = self._kth * dx + self._kthd * ((dx - st.dx_prev) / dt)
-            ey = self._kth * dy + self._kthd * ((dy - st.dy_prev) / dt)
-            e2 = ex * ex + ey * ey
-            alpha_K = st.alpha_K_deg
-            if e2 > 0.0 and e2 >= self._thrK2:
-                alpha_K = wrap_deg(math.degrees(math.atan2(ey, ex)) + 180.0)
-            uk = math.sqrt(e2) * self._inv_h0
+        uk, alpha_K = kf_signal(kf, self._kth, self._kthd, theta, theta_dot, alpha, dx, dy, st.dx_prev, st.dy_prev,
+                                st.alpha_K_deg, self._thrK2, self._inv_h0, dt)
+        if kf == 2:
             st.dx_prev = dx
             st.dy_prev = dy
         st.alpha_K_deg = alpha_K
