@@ -229,7 +229,7 @@ def test_loading_lacking_members_fails_in_the_batch_engine_too():
     # (the package plant: the batch engine runs no other)
     from neckreflex.sim.batch import Job, PlantPool, simulate_many
 
-    (i, got), = simulate_many([Job(make_ctl(), _FieldOnly(), 0.05)], kernels="numpy", support_cache={},
+    (i, got), = simulate_many([Job(make_ctl(), _FieldOnly(), 0.05)], kernels="numba", support_cache={},
                               pool=PlantPool())
     assert i == 0 and isinstance(got, TypeError) and "it lacks field_table" in str(got)
 
@@ -258,16 +258,20 @@ def test_simulate_is_its_phases_in_order():
 
 
 def test_a_run_shorter_than_half_a_step_is_its_onset_sample_in_both_engines():
-    """duration < dt/2: zero steps, one sample (k = 0); the batch engine ends it at its onset."""
+    """duration < dt/2: zero steps, one sample (k = 0); the batch engine ends it at its onset
+    (its compiled sensors agree with the reference to round-off)."""
     from neckreflex.model.plant import Plant
     from neckreflex.sim.batch import Job, PlantPool, simulate_many
 
     loading = TorsoPulse(np.array([0.0, 0.1]), np.array([[-3.0, 0, 0], [0, 0, 0]]))
     ref = simulate(Plant(), make_ctl(), loading, 2e-4, support_s=1e-3)
-    (_, got), = simulate_many([Job(make_ctl(), loading, 2e-4, support_s=1e-3)], kernels="numpy",
+    (_, got), = simulate_many([Job(make_ctl(), loading, 2e-4, support_s=1e-3)], kernels="numba",
                               support_cache={}, pool=PlantPool())
     assert ref.time_s.tolist() == [0.0] and got.time_s.tolist() == [0.0]
     np.testing.assert_array_equal(ref.gravity_m_s2, [[3.0, 0.0, 9.81]])
-    for f in ("head_cg_m", "theta_rad", "alpha_deg", "activations", "gravity_m_s2", "qpos"):
-        np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), err_msg=f)
+    np.testing.assert_array_equal(got.gravity_m_s2, ref.gravity_m_s2)
+    # the compiled path: the reference to the documented round-off bound (test_batch_engine.py)
+    for f, bound in (("head_cg_m", 1e-9), ("theta_rad", 1e-8), ("alpha_deg", 1e-4), ("activations", 1e-7),
+                     ("qpos", 1e-8)):
+        np.testing.assert_allclose(getattr(got, f), getattr(ref, f), rtol=0, atol=bound, err_msg=f)
     assert got.meta == ref.meta
