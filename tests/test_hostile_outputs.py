@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from test_cli_safety import error_line, needs_proc, run_cli
-from test_cli_safety2 import CAL_SPEC, GAINS, dead_pid, tree
+from test_cli_hostile_probing import CAL_SPEC, GAINS, dead_pid, tree
 
 SRC = Path(__import__("neckreflex").__file__).resolve().parent  # the package under test
 SHORT = ["--duration", "0.02", "--no-plots"]

@@ -20,6 +20,8 @@ import math
 import numpy as np
 from scipy import signal
 
+from neckreflex.errors import InputError
+
 CFC_CLASSES = (60, 180, 600, 1000)
 CORNER_FACTOR = 2.0775  # single-pass 2-pole corner / CFC (J211/1 Appendix C)
 MINUS3DB_FACTOR = 1.667  # -3 dB point of the forward-backward filter / CFC
@@ -28,11 +30,11 @@ MINUS3DB_FACTOR = 1.667  # -3 dB point of the forward-backward filter / CFC
 def cfc_coefficients(cfc: float, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """(b, a) of the 2-pole Butterworth pass for channel class ``cfc`` at sampling rate ``fs`` (Hz)."""
     if not (isinstance(cfc, (int, float)) and math.isfinite(cfc) and cfc > 0):
-        raise ValueError(f"CFC must be a positive number of Hz, got {cfc!r}")
+        raise InputError(f"CFC must be a positive number of Hz, got {cfc!r}")
     if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
-        raise ValueError(f"sampling rate must be a positive number of Hz, got {fs!r}")
+        raise InputError(f"sampling rate must be a positive number of Hz, got {fs!r}")
     if CORNER_FACTOR * cfc >= fs / 2:
-        raise ValueError(f"CFC {cfc:g} needs a sampling rate above {2 * CORNER_FACTOR * cfc:.0f} Hz "
+        raise InputError(f"CFC {cfc:g} needs a sampling rate above {2 * CORNER_FACTOR * cfc:.0f} Hz "
                          f"(corner {CORNER_FACTOR * cfc:.0f} Hz), got {fs:g} Hz")
     b, a = signal.butter(2, CORNER_FACTOR * cfc, btype="low", fs=fs)
     return b, a
@@ -47,7 +49,7 @@ def _pad(x: np.ndarray, n: int, mode: str) -> np.ndarray:
     elif mode == "constant":
         head, tail = np.repeat(x[:1], n, axis=0), np.repeat(x[-1:], n, axis=0)
     elif mode != "even":
-        raise ValueError(f"pad must be 'odd', 'even' or 'constant', got {mode!r}")
+        raise InputError(f"pad must be 'odd', 'even' or 'constant', got {mode!r}")
     return np.concatenate([head, x, tail], axis=0)
 
 
@@ -55,9 +57,9 @@ def cfc_filter(x, fs: float, cfc: float, *, pad: str = "odd", pad_s: float | Non
     """Filter ``x`` (samples along axis 0, sampled at ``fs`` Hz) with SAE J211/1 class ``cfc``."""
     x = np.asarray(x, dtype=float)
     if x.ndim == 0 or x.shape[0] < 3:
-        raise ValueError("need at least 3 samples to filter")
+        raise InputError("need at least 3 samples to filter")
     if not np.all(np.isfinite(x)):
-        raise ValueError("signal contains non-finite values")
+        raise InputError("signal contains non-finite values")
     b, a = cfc_coefficients(cfc, fs)
     if pad_s is None:
         pad_s = max(0.010, 10.0 / (CORNER_FACTOR * cfc))

@@ -25,6 +25,8 @@ import math
 
 import numpy as np
 
+from neckreflex.errors import InputError
+
 
 def line_amplitudes(t_s: np.ndarray, y: np.ndarray, freqs_Hz: np.ndarray) -> np.ndarray:
     """Complex amplitude of ``y`` on each frequency: (2/N) sum y exp(-2 pi i f t) (mean removed)."""
@@ -47,7 +49,7 @@ def frequency_response(kin: dict, *, period_s: float, f_lo_Hz: float, f_hi_Hz: f
     dt = float(np.median(np.diff(t)))
     n = int(round(period_s / dt))
     if t[-1] - period_s < start_s - 1e-9 or t.size < n:
-        raise ValueError(f"frequency response: the run ({t[-1]:g} s) holds no whole period of {period_s:g} s "
+        raise InputError(f"frequency response: the run ({t[-1]:g} s) holds no whole period of {period_s:g} s "
                          f"after the multisine's start at {start_s:g} s")
     sl = slice(t.size - n, t.size)  # the last whole period (n samples: [t_end - period, t_end))
     tw = t[sl]

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from neckreflex.errors import InputError
+
 FS_HZ = 10_000.0  # ISO/TS 18571 sampling rate
 DT_S = 1.0 / FS_HZ
 #: the library's magnitude score aligns the curves with dynamic time warping on a full n × n
@@ -26,24 +28,24 @@ def resample(t_ref, y_ref, t_cand, y_cand, *, start: float | None = None, end: f
     arrs = [np.asarray(a, dtype=float) for a in (t_ref, y_ref, t_cand, y_cand)]
     for name, a in zip(("reference time", "reference", "candidate time", "candidate"), arrs):
         if a.ndim != 1 or a.size < 2:
-            raise ValueError(f"{name}: need a 1-D series of at least 2 samples")
+            raise InputError(f"{name}: need a 1-D series of at least 2 samples")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name}: contains non-finite values")
+            raise InputError(f"{name}: contains non-finite values")
     tr, yr, tc, yc = arrs
     if tr.size != yr.size or tc.size != yc.size:
-        raise ValueError("time and value columns differ in length")
+        raise InputError("time and value columns differ in length")
     for name, t in (("reference", tr), ("candidate", tc)):
         if np.any(np.diff(t) <= 0):
-            raise ValueError(f"{name}: time must be strictly increasing")
+            raise InputError(f"{name}: time must be strictly increasing")
     lo = max(tr[0], tc[0]) if start is None else start
     hi = min(tr[-1], tc[-1]) if end is None else end
     if lo < max(tr[0], tc[0]) - 1e-12 or hi > min(tr[-1], tc[-1]) + 1e-12:
-        raise ValueError(f"interval [{lo}, {hi}] s is not covered by both curves")
+        raise InputError(f"interval [{lo}, {hi}] s is not covered by both curves")
     n = int(math.floor((hi - lo) * FS_HZ + 1e-6)) + 1
     if n < 10:
-        raise ValueError(f"the common interval [{lo:g}, {hi:g}] s is shorter than 1 ms")
+        raise InputError(f"the common interval [{lo:g}, {hi:g}] s is shorter than 1 ms")
     if n > MAX_SAMPLES:
-        raise ValueError(f"the interval {hi - lo:g} s gives {n} samples at 10 kHz; rate at most "
+        raise InputError(f"the interval {hi - lo:g} s gives {n} samples at 10 kHz; rate at most "
                          f"{(MAX_SAMPLES - 1) / FS_HZ:g} s (use --start/--end)")
     t = lo + np.arange(n) * DT_S
     return t, np.interp(t, tr, yr), np.interp(t, tc, yc)
@@ -54,11 +56,11 @@ def iso18571(t_ref, y_ref, t_cand, y_cand, *, start=None, end=None) -> dict:
     try:
         from objective_rating_metrics.rating import ISO18571
     except ImportError:
-        raise ValueError("the ISO/TS 18571 rating needs objective-rating-metrics: "
+        raise InputError("the ISO/TS 18571 rating needs objective-rating-metrics: "
                          "pip install 'neckreflex[rating]'") from None
     t, r, c = resample(t_ref, y_ref, t_cand, y_cand, start=start, end=end)
     if not np.any(r != r[0]):
-        raise ValueError("the reference curve is constant: ISO/TS 18571 is undefined for it")
+        raise InputError("the reference curve is constant: ISO/TS 18571 is undefined for it")
     iso = ISO18571(np.column_stack([t, r]), np.column_stack([t, c]), dt=DT_S)
     return {
         "corridor": float(iso.corridor_rating(ndigits=-1)),
@@ -81,7 +83,7 @@ def rmse(t_ref, y_ref, t_cand, y_cand, *, sd=None, start=None, end=None) -> dict
         s = np.interp(t, np.asarray(t_ref, float), np.asarray(sd, float))
         rms_sd = float(np.sqrt(np.mean(s ** 2)))
         if not rms_sd > 0:
-            raise ValueError("the SD column is zero over the interval")
+            raise InputError("the SD column is zero over the interval")
         out.update(rms_sd=rms_sd, rmse_over_rms_sd=out["rmse"] / rms_sd)
     return out
 
@@ -93,29 +95,29 @@ def read_curve_csv(path, column: str | None = None, time_column: str = "time_s")
 
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"{path}: " + ("not a regular file (a folder, FIFO or device); give a CSV file"
+        raise InputError(f"{path}: " + ("not a regular file (a folder, FIFO or device); give a CSV file"
                                         if path.exists() else "not found"))
     try:  # utf-8-sig: a byte-order mark (spreadsheet export) is accepted, as for pulse files
         with path.open(newline="", encoding="utf-8-sig") as fh:
             reader = csv.reader(fh)
             numbered = [(reader.line_num, r) for r in reader if r and not r[0].lstrip().startswith("#")]
     except UnicodeDecodeError:
-        raise ValueError(f"{path}: not a UTF-8 text CSV file (binary?)") from None
+        raise InputError(f"{path}: not a UTF-8 text CSV file (binary?)") from None
     except csv.Error as exc:
-        raise ValueError(f"{path}: not a CSV file ({exc})") from None
+        raise InputError(f"{path}: not a CSV file ({exc})") from None
     rows = [r for _, r in numbered]
     if len(rows) < 3:
-        raise ValueError(f"{path}: need a header and at least 2 rows")
+        raise InputError(f"{path}: need a header and at least 2 rows")
     header = [h.strip() for h in rows[0]]
     if time_column not in header:
-        raise ValueError(f"{path}: no time column {time_column!r} (columns: {', '.join(header)})")
+        raise InputError(f"{path}: no time column {time_column!r} (columns: {', '.join(header)})")
     if column is None:
         others = [h for h in header if h != time_column]
         if not others:
-            raise ValueError(f"{path}: no value column")
+            raise InputError(f"{path}: no value column")
         column = others[0]
     if column not in header:
-        raise ValueError(f"{path}: no column {column!r} (columns: {', '.join(header)})")
+        raise InputError(f"{path}: no column {column!r} (columns: {', '.join(header)})")
     it, iy = header.index(time_column), header.index(column)
     t, y = [], []
     for lineno, r in numbered[1:]:  # the file's line numbers (comment lines counted)
@@ -123,7 +125,7 @@ def read_curve_csv(path, column: str | None = None, time_column: str = "time_s")
             t.append(float(r[it]))
             y.append(float(r[iy]))
         except (ValueError, IndexError):
-            raise ValueError(f"{path} line {lineno}: not a number in {time_column!r} or {column!r}") from None
+            raise InputError(f"{path} line {lineno}: not a number in {time_column!r} or {column!r}") from None
     return np.array(t), np.array(y), column
 
 

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import math
 import numbers
-import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
+
+from neckreflex import _toml
+from neckreflex.errors import InputError
 
 #: Control modes: no reflexes, kinematics feedback, muscle length feedback, both.
 MODES = ("passive", "KF", "MLF", "KMLF")
@@ -97,17 +99,17 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ValueError(f"mode: {self.mode!r} is not an allowed mode; allowed: {list(MODES)}")
+            raise InputError(f"mode: {self.mode!r} is not an allowed mode; allowed: {list(MODES)}")
         if self.tone_pattern not in TONE_PATTERNS:
-            raise ValueError(
+            raise InputError(
                 f"tone_pattern: {self.tone_pattern!r} not allowed; allowed: {list(TONE_PATTERNS)}"
             )
         if self.kf_formulation not in KF_FORMULATIONS:
-            raise ValueError(
+            raise InputError(
                 f"kf_formulation: {self.kf_formulation!r} not allowed; allowed: {list(KF_FORMULATIONS)}"
             )
         if self.length_feedback not in LENGTH_FEEDBACK:
-            raise ValueError(
+            raise InputError(
                 f"length_feedback: {self.length_feedback!r} not allowed; allowed: {list(LENGTH_FEEDBACK)}"
             )
         nonneg = ("k_theta", "k_thetadot_s", "k_L_per_m", "k_Ldot_s_per_m", "delay_K_s",
@@ -117,24 +119,24 @@ class ControllerConfig:
         for name in nonneg + positive + ("a_min", "alpha_initial_deg"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, numbers.Real):
-                raise ValueError(f"{name}: {v!r} is not a number")
+                raise InputError(f"{name}: {v!r} is not a number")
             v = float(v)
             object.__setattr__(self, name, v)
             if not math.isfinite(v):
-                raise ValueError(f"{name}: {v} is not finite")
+                raise InputError(f"{name}: {v} is not finite")
         for name in nonneg:
             v = getattr(self, name)
             if v < 0:
-                raise ValueError(f"{name}: {v} is negative; allowed range [0, inf)")
+                raise InputError(f"{name}: {v} is negative; allowed range [0, inf)")
         for name in positive:
             v = getattr(self, name)
             if not v > 0:
-                raise ValueError(f"{name}: {v} must be > 0; allowed range (0, inf)")
+                raise InputError(f"{name}: {v} must be > 0; allowed range (0, inf)")
         if not 0.0 <= self.a_min < 1.0:
-            raise ValueError(f"a_min: {self.a_min} outside the allowed range [0, 1)")
+            raise InputError(f"a_min: {self.a_min} outside the allowed range [0, 1)")
         if self.tuning_csv is not None:
             if not isinstance(self.tuning_csv, (str, Path)):
-                raise ValueError(f"tuning_csv: {self.tuning_csv!r} is not a path or None")
+                raise InputError(f"tuning_csv: {self.tuning_csv!r} is not a path or None")
             object.__setattr__(self, "tuning_csv", str(self.tuning_csv))
 
     # -- I/O -----------------------------------------------------------------------------------
@@ -143,26 +145,20 @@ class ControllerConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
-            raise ValueError(f"unknown controller config key(s) {unknown}; known: {sorted(known)}")
+            raise InputError(f"unknown controller config key(s) {unknown}; known: {sorted(known)}")
         return cls(**d)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "ControllerConfig":
         """Read a TOML file: a ``[controller]`` table, or the keys at top level."""
-        with open(path, "rb") as fh:
-            try:
-                data = tomllib.load(fh)
-            except tomllib.TOMLDecodeError as exc:
-                raise ValueError(f"{path}: invalid TOML: {exc}") from None
-        if "controller" in data:
-            sub = data["controller"]
-            if not isinstance(sub, dict):
-                raise ValueError(f"{path}: 'controller' must be a table")
-            data = sub
+        data = _toml.read(path, str(path))
+        table = "controller" if "controller" in data else None
+        if table:
+            data = _toml.table(data, "controller", str(path))
         try:
             return cls.from_dict(data)
         except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+            raise _toml.error(str(path), str(exc), table=table, file=str(path)) from None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

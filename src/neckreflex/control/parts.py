@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from neckreflex.errors import InputError
+
 SIDES = ("L", "R")
 #: Tuning groups in the order of the tuning table rows.
 GROUPS = ("SCM", "STH", "LS", "Trap", "SCap", "SCerv", "CM-C4", "CM-C6")
@@ -60,22 +62,22 @@ def parse_group(group, muscle: str = "?") -> int:
 
     Raises ``ValueError`` naming ``muscle`` for anything else."""
     if isinstance(group, (bool, np.bool_)):
-        raise ValueError(f"muscle {muscle!r}: group {group!r} is not a group name")
+        raise InputError(f"muscle {muscle!r}: group {group!r} is not a group name")
     if isinstance(group, (int, np.integer)):
         g = int(group)
         if not 0 <= g <= UNCONTROLLED:
-            raise ValueError(f"muscle {muscle!r}: group index {g} outside 0..{UNCONTROLLED} "
+            raise InputError(f"muscle {muscle!r}: group index {g} outside 0..{UNCONTROLLED} "
                              f"(0-15: {group_names()[0]}..{group_names()[-1]}, {UNCONTROLLED}: uncontrolled)")
         return g
     if not isinstance(group, str):
-        raise ValueError(f"muscle {muscle!r}: group {group!r} is not a group name")
+        raise InputError(f"muscle {muscle!r}: group {group!r} is not a group name")
     text = group.strip()
     if text.lower() == UNCONTROLLED_NAME:
         return UNCONTROLLED
     names = group_names()
     if text in names:
         return names.index(text)
-    raise ValueError(f"muscle {muscle!r}: unknown group {group!r}; expected one of "
+    raise InputError(f"muscle {muscle!r}: unknown group {group!r}; expected one of "
                      f"{', '.join(names)} or {UNCONTROLLED_NAME!r}")
 
 
@@ -84,7 +86,7 @@ def _parse_side(side, muscle: str) -> int:
         return SIDES.index(side.strip().upper())
     if isinstance(side, (int, np.integer)) and not isinstance(side, bool) and int(side) in (0, 1):
         return int(side)
-    raise ValueError(f"muscle {muscle!r}: side {side!r} must be 'L' or 'R' (or 0 left, 1 right)")
+    raise InputError(f"muscle {muscle!r}: side {side!r} must be 'L' or 'R' (or 0 left, 1 right)")
 
 
 def _per_muscle(values, names: tuple[str, ...], what: str) -> list:
@@ -92,18 +94,18 @@ def _per_muscle(values, names: tuple[str, ...], what: str) -> list:
     if isinstance(values, Mapping):
         missing = [m for m in names if m not in values]
         if missing:
-            raise ValueError(f"{what}: no entry for muscle(s) {missing[:5]}"
+            raise InputError(f"{what}: no entry for muscle(s) {missing[:5]}"
                              + (f" and {len(missing) - 5} more" if len(missing) > 5 else ""))
         extra = [k for k in values if k not in set(names)]
         if extra:
-            raise ValueError(f"{what}: entries for unknown muscle(s) {extra[:5]}")
+            raise InputError(f"{what}: entries for unknown muscle(s) {extra[:5]}")
         return [values[m] for m in names]
     if isinstance(values, (str, bytes)) or not isinstance(values, (Sequence, np.ndarray)):
-        raise ValueError(f"{what}: expected a sequence with one entry per muscle or a mapping "
+        raise InputError(f"{what}: expected a sequence with one entry per muscle or a mapping "
                          f"muscle -> value, got {type(values).__name__}")
     values = list(values)
     if len(values) != len(names):
-        raise ValueError(f"{what}: {len(values)} entries for {len(names)} muscles")
+        raise InputError(f"{what}: {len(values)} entries for {len(names)} muscles")
     return values
 
 
@@ -129,38 +131,38 @@ class PartTable:
         names = tuple(self.names)
         n = len(names)
         if n == 0:
-            raise ValueError("part table: no parts")
+            raise InputError("part table: no parts")
         dup = sorted({x for x in names if names.count(x) > 1}) if len(set(names)) != n else []
         if dup:
-            raise ValueError(f"part table: duplicate part name(s) {dup[:5]}")
+            raise InputError(f"part table: duplicate part name(s) {dup[:5]}")
         for field_name in ("muscle_of_part", "side", "group_index", "pcsa_m2", "mirror_index"):
             if len(getattr(self, field_name)) != n:
-                raise ValueError(f"part table: {field_name} has {len(getattr(self, field_name))} "
+                raise InputError(f"part table: {field_name} has {len(getattr(self, field_name))} "
                                  f"entries for {n} parts")
         for field_name in ("side", "group_index", "mirror_index"):
             a = np.asarray(getattr(self, field_name))
             if a.dtype.kind not in "iu":
-                raise ValueError(f"part table: {field_name} must be integers, got dtype {a.dtype}")
+                raise InputError(f"part table: {field_name} must be integers, got dtype {a.dtype}")
         gi = np.asarray(self.group_index)
         side = np.asarray(self.side)
         for j in range(n):
             g, s = int(gi[j]), int(side[j])
             if not 0 <= g <= UNCONTROLLED:
-                raise ValueError(f"part {names[j]!r}: group index {g} outside 0..{UNCONTROLLED} "
+                raise InputError(f"part {names[j]!r}: group index {g} outside 0..{UNCONTROLLED} "
                                  f"(0-7 left groups, 8-15 right groups, {UNCONTROLLED} uncontrolled)")
             if g == UNCONTROLLED:
                 if s not in (-1, 0, 1):
-                    raise ValueError(f"part {names[j]!r}: side {s} must be 0 (left), 1 (right) or -1")
+                    raise InputError(f"part {names[j]!r}: side {s} must be 0 (left), 1 (right) or -1")
             elif s not in (0, 1):
-                raise ValueError(f"part {names[j]!r}: side {s} must be 0 (left) or 1 (right)")
+                raise InputError(f"part {names[j]!r}: side {s} must be 0 (left) or 1 (right)")
             elif g // len(GROUPS) != s:
-                raise ValueError(f"part {names[j]!r}: group {group_names()[g]} is a "
+                raise InputError(f"part {names[j]!r}: group {group_names()[g]} is a "
                                  f"{'right' if g // len(GROUPS) else 'left'} group but the part "
                                  f"is on the {'right' if s else 'left'} side")
         mi = np.asarray(self.mirror_index)
         if np.any((mi < -1) | (mi >= n)):
             j = int(np.flatnonzero((mi < -1) | (mi >= n))[0])
-            raise ValueError(f"part {names[j]!r}: mirror index {int(mi[j])} outside -1..{n - 1}")
+            raise InputError(f"part {names[j]!r}: mirror index {int(mi[j])} outside -1..{n - 1}")
 
     @classmethod
     def from_groups(cls, names, groups, *, sides=None, pcsa_m2=None, muscles=None,
@@ -183,7 +185,7 @@ class PartTable:
         """
         names = tuple(str(x) for x in names)
         if not names:
-            raise ValueError("names: empty muscle list")
+            raise InputError("names: empty muscle list")
         gvals = _per_muscle(groups, names, "groups")
         gi = np.array([parse_group(g, m) for g, m in zip(gvals, names)], dtype=int)
         if sides is None:
@@ -194,7 +196,7 @@ class PartTable:
             for j, m in enumerate(names):
                 g = int(gi[j])
                 if g != UNCONTROLLED and g // len(GROUPS) != side[j]:
-                    raise ValueError(
+                    raise InputError(
                         f"muscle {m!r}: side {SIDES[side[j]]} does not match group "
                         f"{group_names()[g]} (a {'right' if g // len(GROUPS) else 'left'} group)")
         pc = np.full(len(names), np.nan) if pcsa_m2 is None else np.array(
@@ -217,7 +219,7 @@ class PartTable:
         lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
         rows = list(csv.DictReader(lines))
         if not rows or "muscle" not in rows[0] or "group" not in rows[0]:
-            raise ValueError(f"{path}: expected columns 'muscle,group' (optional 'side')")
+            raise InputError(f"{path}: expected columns 'muscle,group' (optional 'side')")
         names = [r["muscle"].strip() for r in rows]
         groups = [r["group"].strip() for r in rows]
         sides = [r["side"].strip() for r in rows] if "side" in rows[0] else None
@@ -255,7 +257,7 @@ class PartTable:
     def parts_of_muscle(self, muscle: str, side: str) -> np.ndarray:
         """Indices of the parts of ``muscle`` on ``side`` ('L' or 'R')."""
         if side not in SIDES:
-            raise ValueError(f"side must be 'L' or 'R', got {side!r}")
+            raise InputError(f"side must be 'L' or 'R', got {side!r}")
         s = SIDES.index(side)
         idx = [j for j, m in enumerate(self.muscle_of_part) if m == muscle and self.side[j] == s]
         if not idx:
@@ -273,10 +275,10 @@ def read_muscle_table(path: str | Path | None = None) -> tuple[MuscleEntry, ...]
         source = str(path)
     rows = list(csv.DictReader(text.splitlines()))
     if not rows:
-        raise ValueError(f"{source}: no rows")
+        raise InputError(f"{source}: no rows")
     missing = [c for c in _REQUIRED if c not in rows[0]]
     if missing:
-        raise ValueError(f"{source}: missing columns {missing}")
+        raise InputError(f"{source}: missing columns {missing}")
     out = []
     for i, r in enumerate(rows, start=2):
         try:
@@ -290,13 +292,13 @@ def read_muscle_table(path: str | Path | None = None) -> tuple[MuscleEntry, ...]
                 tuning_group=r["tuning_group"].strip(),
             )
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"{source} line {i}: {exc}") from None
+            raise InputError(f"{source} line {i}: {exc}") from None
         if e.parts_per_side < 1 or e.elements_per_side < e.parts_per_side:
-            raise ValueError(f"{source} line {i}: bad part/element counts for {e.muscle}")
+            raise InputError(f"{source} line {i}: bad part/element counts for {e.muscle}")
         if not e.pcsa_mm2 > 0:
-            raise ValueError(f"{source} line {i}: pcsa_mm2 must be > 0, got {e.pcsa_mm2}")
+            raise InputError(f"{source} line {i}: pcsa_mm2 must be > 0, got {e.pcsa_mm2}")
         if e.tuning_group not in GROUPS:
-            raise ValueError(
+            raise InputError(
                 f"{source} line {i}: tuning_group {e.tuning_group!r} not one of {GROUPS}"
             )
         out.append(e)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from neckreflex import __version__
+from neckreflex.errors import OutputFolderError
 
 
 def mujoco_version() -> str:
@@ -131,7 +132,7 @@ TMP_MARKER = ".neckreflex-tmp.json"
 OLD_MARKER = ".neckreflex-old.json"
 
 
-class OutDirRefused(ValueError):
+class OutDirRefused(OutputFolderError):
     """The output folder may not be written or replaced (bad input: the CLI exits 2)."""
 
 

@@ -14,9 +14,19 @@ from neckreflex.experiments.output import (
     write_columns_csv,
     write_json,
 )
+from neckreflex.experiments.config import (  # noqa: F401 (make_loading, controller_config, plant_options: re-exported)
+    RunConfig,
+    controller_config,
+    make_loading,
+    plant_options,
+    resolve_run,
+)
 from neckreflex.experiments.scenario import Scenario
-from neckreflex.sim.loading import TransverseGravity, UprightGravity, read_pulse_csv
 from neckreflex.sim.loop import SimResult, simulate
+
+#: the run's ControllerConfig (the name callers know): :func:`neckreflex.experiments.config.controller_config`
+make_controller_config = controller_config
+from neckreflex.errors import InputError
 
 
 @dataclass
@@ -39,72 +49,11 @@ PULSE_VALIDITY_PEAK_G = 2.0
 ROTATION_VALIDITY_RAD_S = 10.0
 
 
-def make_loading(scn: Scenario):
-    if scn.pulse_file is not None:
-        gravity = (0.0, 0.0, 9.81) if scn.posture == "upright" else (0.0, 0.0, 0.0)
-        return read_pulse_csv(scn.pulse_file, gravity=gravity)
-    if scn.posture == "upright":
-        return UprightGravity()
-    return TransverseGravity(scn.direction_deg)
-
-
-def plant_options(scn: Scenario):
-    """The run's PlantOptions: the preset's ``[plant]`` values under the scenario's own."""
-    from neckreflex.model.plant import PlantOptions
-    from neckreflex.presets import load as load_preset
-
-    return PlantOptions.from_dict({**load_preset(scn.preset).get("plant", {}), **scn.plant})
-
-
-def make_controller_config(scn: Scenario):
-    from neckreflex.control import ControllerConfig
-    from neckreflex.presets import load as load_preset
-
-    d = {"mode": scn.mode, "a_min": scn.a_min_effective}
-    d.update(load_preset(scn.preset)["controller"])
-    d.update(scn.controller)
-    if "mode" in scn.controller and scn.controller["mode"] != scn.mode:
-        raise ValueError(
-            f"controller.mode {scn.controller['mode']!r} contradicts scenario mode {scn.mode!r}"
-        )
-    if "a_min" in scn.controller and scn.a_min is not None and scn.controller["a_min"] != scn.a_min:
-        raise ValueError(
-            f"controller.a_min {scn.controller['a_min']!r} contradicts scenario a_min {scn.a_min!r}; set it once"
-        )
-    return ControllerConfig.from_dict(d)
-
-
 def validate(scn: Scenario):
-    """Build everything that can fail on bad input, before any simulation or file output.
-
-    Reads the pulse CSV and the tuning table and builds the controller (delays must be whole
-    multiples of dt). Raises ``ValueError`` naming the file or field.
-    """
-    from neckreflex.control import ReflexController
-
-    from neckreflex.presets import load as load_preset
-
-    loading = make_loading(scn)
-    load_preset(scn.preset)  # its errors name the preset and its file (not "plant:" or "controller:")
-    try:
-        plant_options(scn)  # bad plant options fail here, before any simulation
-    except ValueError as exc:
-        raise ValueError(f"plant: {exc}") from None
-    try:
-        cfg = make_controller_config(scn)
-    except ValueError as exc:
-        raise ValueError(f"controller: {exc}") from None
-    try:
-        ReflexController(cfg, dt=scn.dt_s)
-    except (ValueError, OSError) as exc:
-        src = cfg.tuning_csv
-        if src is not None and (isinstance(exc, (OSError, UnicodeDecodeError)) or src not in str(exc)):
-            why = "not found" if isinstance(exc, FileNotFoundError) else (
-                "not a UTF-8 text file (binary?)" if isinstance(exc, UnicodeDecodeError) else
-                getattr(exc, "strerror", None) or str(exc))
-            raise ValueError(f"controller tuning_csv {src}: {why}") from None
-        raise ValueError(f"controller: {exc}") from None
-    return loading, cfg
+    """``(loading, controller config)`` of a checked run: :func:`neckreflex.experiments.config.resolve_run`
+    (kept for callers that need only these two)."""
+    rc = resolve_run(scn)
+    return rc.loading, rc.controller
 
 
 def loading_warnings(loading) -> list[str]:
@@ -177,13 +126,17 @@ def get_plant(dt_s: float, options=None):
 ENGINES = ("batch", "reference")
 
 
-def _output(scn: Scenario, loading, cfg, res: SimResult, plant_opts) -> RunOutput:
-    res.meta = {"loading": loading.describe(), "controller": cfg.to_dict(),
+def _output(rc: RunConfig, res: SimResult, plant=None) -> RunOutput:
+    """The RunOutput of a finished run (``plant``: the one it ran on, for its range of motion;
+    default this process's plant of the run's dt: the ROM is the same for every PlantOptions)."""
+    plant_opts = rc.plant if plant is None else getattr(plant, "options", None)
+    res.meta = {"loading": rc.loading.describe(), "controller": rc.controller.to_dict(),
                 "plant": None if plant_opts is None else plant_opts.to_dict(), **res.meta}
+    scn = rc.scenario
     kin = kinematics_table(res, scn.direction_deg)
     met = headdrop_metrics(kin)
-    info_plant = get_plant(scn.dt_s)  # the model's data (its ROM: the same for every PlantOptions)
-    warnings = loading_warnings(loading) + rom_warnings(res, info_plant)
+    info_plant = get_plant(scn.dt_s) if plant is None else plant
+    warnings = loading_warnings(rc.loading) + rom_warnings(res, info_plant)
     return RunOutput(scn, res, kin, met, warnings)
 
 
@@ -196,7 +149,6 @@ def run_scenarios(scns, *, batch_size: int | None = None, kernels: str | None = 
     batch (tests/test_batch_engine.py). ``batch_size``: runs stepped together per group (default
     ``neckreflex.sim.batch.DEFAULT_BATCH_SIZE``); ``kernels``: "numba" or "numpy" (default:
     numba where it imports). ``progress(index, t)`` is called at every recorded sample."""
-    from neckreflex.control import ReflexController, TuningTable
     from neckreflex.sim.batch import Job, simulate_many
 
     scns = list(scns)
@@ -204,70 +156,59 @@ def run_scenarios(scns, *, batch_size: int | None = None, kernels: str | None = 
     tables: dict = {}  # one TuningTable per table file and normaliser for these runs (read once)
     for n, scn in enumerate(scns):
         try:
-            loading, cfg = validate(scn)
-            opts = plant_options(scn)
-            tkey = (cfg.tuning_csv, cfg.tuning_normaliser)
-            if tkey not in tables:
-                tables[tkey] = TuningTable.load(cfg.tuning_csv, normaliser=cfg.tuning_normaliser)
-            job = Job(ReflexController(cfg, dt=scn.dt_s, tuning=tables[tkey]), loading, scn.duration_s,
-                      support_s=scn.support_effective_s, record_dt_s=scn.record_dt_s, plant_options=opts,
+            rc = scn if isinstance(scn, RunConfig) else resolve_run(scn, tables=tables)
+            s = rc.scenario
+            job = Job(rc.make_controller(), rc.loading, s.duration_s,
+                      support_s=s.support_effective_s, record_dt_s=s.record_dt_s, plant_options=rc.plant,
                       progress=None if progress is None else (lambda t, n=n: progress(n, t)))
         except Exception as exc:  # noqa: BLE001 - reported for this run
             failed[n] = exc
             continue
         jobs.append(job)
-        ready.append((n, loading, cfg, opts))
+        ready.append((n, rc))
     yield from failed.items()
     for j, res in simulate_many(jobs, batch_size=batch_size, kernels=kernels):
-        n, loading, cfg, opts = ready[j]
+        n, rc = ready[j]
         if isinstance(res, BaseException):
             yield n, res
             continue
         try:
-            yield n, _output(scns[n], loading, cfg, res, opts)
+            yield n, _output(rc, res)
         except Exception as exc:  # noqa: BLE001
             yield n, exc
 
 
-def run_scenario(scn: Scenario, *, plant=None, progress=None, engine: str = "batch") -> RunOutput:
+def run_scenario(scn: Scenario | RunConfig, *, plant=None, progress=None, engine: str = "batch") -> RunOutput:
     """Run one scenario. ``engine="batch"`` (default): the fast path (one run of
     :func:`run_scenarios`); ``"reference"``, or an explicit ``plant``: the readable reference
     loop :func:`neckreflex.sim.loop.simulate` with that plant (default: this process's cached one).
     Raises what the run raises (``SimulationDiverged``, ``ValueError``)."""
-    from neckreflex.control import ReflexController
-
     if engine not in ENGINES:
-        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+        raise InputError(f"engine must be one of {ENGINES}, got {engine!r}")
     from neckreflex.sim.batch import default_kernels
 
+    rc = scn if isinstance(scn, RunConfig) else resolve_run(scn)
     # one run alone: the batch engine with its compiled kernels; without them (no numba) the
     # reference loop is the faster of the two, and bit for bit the same
     if plant is None and engine == "batch" and default_kernels() == "numba":
         prog = None if progress is None else (lambda n, t: progress(t))
-        for _, out in run_scenarios([scn], batch_size=1, progress=prog):
+        for _, out in run_scenarios([rc], batch_size=1, progress=prog):
             if isinstance(out, BaseException):
                 raise out
             return out
-    loading, cfg = validate(scn)
-    plant = plant if plant is not None else get_plant(scn.dt_s, plant_options(scn))
-    ctl = ReflexController(cfg, dt=scn.dt_s)
+    s = rc.scenario
+    plant = plant if plant is not None else get_plant(s.dt_s, rc.plant)
     res = simulate(
         plant,
-        ctl,
-        loading,
-        scn.duration_s,
-        support_s=scn.support_effective_s,
-        record_dt_s=scn.record_dt_s,
+        rc.make_controller(),
+        rc.loading,
+        s.duration_s,
+        support_s=s.support_effective_s,
+        record_dt_s=s.record_dt_s,
         progress=progress,
         support_cache=getattr(plant, "support_cache", None),
     )
-    opts = getattr(plant, "options", None)
-    res.meta = {"loading": loading.describe(), "controller": cfg.to_dict(),
-                "plant": None if opts is None else opts.to_dict(), **res.meta}
-    kin = kinematics_table(res, scn.direction_deg)
-    met = headdrop_metrics(kin)
-    warnings = loading_warnings(loading) + rom_warnings(res, plant)
-    return RunOutput(scn, res, kin, met, warnings)
+    return _output(rc, res, plant)
 
 
 def run_summary(out: RunOutput) -> dict:
@@ -325,5 +266,6 @@ def write_run(out: RunOutput, out_dir: Path, *, plots: bool = True, animate: boo
     return out_dir
 
 
-__all__ = ["RunOutput", "run_scenario", "run_scenarios", "ENGINES", "write_run", "validate", "make_loading", "get_plant",
+__all__ = ["RunOutput", "RunConfig", "resolve_run", "run_scenario", "run_scenarios", "ENGINES", "write_run", "validate",
+           "make_loading", "make_controller_config", "plant_options", "get_plant",
            "loading_warnings", "rom_warnings", "PULSE_VALIDITY_PEAK_G", "ROTATION_VALIDITY_RAD_S"]

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-MODES = ("passive", "KF", "MLF", "KMLF")
+from neckreflex import _toml
+from neckreflex.control.config import MODES
+from neckreflex.errors import InputError
+from neckreflex.presets import NAMES as PRESET_NAMES
+
 POSTURES = ("lying", "upright")
 #: a_min by posture (SPEC §3.3): 0.03 lying with the head supported, 0.05 sitting/upright.
 A_MIN_DEFAULT = {"lying": 0.03, "upright": 0.05}
@@ -46,7 +49,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         def bad(name, value, allowed):
-            raise ValueError(f"scenario field {name!r} = {value!r}: must be {allowed}")
+            raise InputError(f"scenario field {name!r} = {value!r}: must be {allowed}")
 
         check_field_types(self.__dict__, bad)
         if self.mode not in MODES:
@@ -81,8 +84,8 @@ class Scenario:
             bad("controller", self.controller, "a table of controller settings")
         if not isinstance(self.plant, dict):
             bad("plant", self.plant, "a table of plant options")
-        if self.preset not in ("reference", "calibrated"):
-            bad("preset", self.preset, "'reference' or 'calibrated'")
+        if self.preset not in PRESET_NAMES:
+            bad("preset", self.preset, " or ".join(repr(n) for n in PRESET_NAMES))
         if not self.name or any(c in self.name for c in "/\\"):
             bad("name", self.name, "a non-empty name without path separators")
 
@@ -106,7 +109,7 @@ class Scenario:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
-            raise ValueError(f"unknown scenario field(s) {unknown}; allowed: {sorted(known)}")
+            raise InputError(f"unknown scenario field(s) {unknown}; allowed: {sorted(known)}")
         return cls(**d)
 
 
@@ -136,7 +139,7 @@ def check_field_types(d: dict, bad=None) -> None:
         if isinstance(v, bool) or not isinstance(v, types):
             if bad is not None:
                 bad(name, v, what)
-            raise ValueError(f"scenario field {name!r} = {v!r}: must be {what}")
+            raise InputError(f"scenario field {name!r} = {v!r}: must be {what}")
 
 
 def _fmt(x: float) -> str:
@@ -184,35 +187,21 @@ def read_config_toml(path: str | Path) -> tuple[dict, dict]:
     the file.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"config file {path}: not found" + (" (a folder)" if path.is_dir() else ""))
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8-sig"))
-    except UnicodeDecodeError:
-        raise ValueError(f"config file {path}: not a UTF-8 text file (binary?)") from None
-    except OSError as exc:
-        raise ValueError(f"config file {path}: cannot be read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"config file {path}: invalid TOML: {exc}") from None
+    origin = f"config file {path}"
+    doc = _toml.read(path, origin)
     doc.pop("provenance", None)  # a preset file (e.g. calibrate's calibrated.toml) may be used as a config
-    unknown = sorted(set(doc) - {"scenario", "controller", "plant"})
-    if unknown:
-        raise ValueError(f"config file {path}: unknown table(s) {unknown}; allowed: scenario, controller, plant")
-    scn = doc.get("scenario", {})
-    ctl = doc.get("controller", {})
-    plant = doc.get("plant", {})
-    if not isinstance(scn, dict) or not isinstance(ctl, dict) or not isinstance(plant, dict):
-        raise ValueError(f"config file {path}: 'scenario', 'controller' and 'plant' must be tables")
+    _toml.check_tables(doc, origin, ("scenario", "controller", "plant"), file=str(path))
+    scn, ctl, plant = (_toml.table(doc, t, origin, file=str(path)) for t in ("scenario", "controller", "plant"))
     try:
         check_field_types(scn)
     except ValueError as exc:
-        raise ValueError(f"config file {path}: [scenario] table: {exc}") from None
+        raise _toml.error(origin, f"table: {exc}", table="scenario", file=str(path)) from None
     from neckreflex.control import ControllerConfig
 
     try:  # every given field's type and range, with the file's name
         ControllerConfig.from_dict(ctl)
     except ValueError as exc:
-        raise ValueError(f"config file {path}: [controller] {exc}") from None
+        raise _toml.error(origin, str(exc), table="controller", file=str(path)) from None
     if isinstance(scn.get("pulse_file"), str) and not Path(scn["pulse_file"]).is_absolute():
         scn = dict(scn, pulse_file=str((path.parent / scn["pulse_file"]).resolve()))  # as tuning_csv
     if plant:
@@ -221,7 +210,7 @@ def read_config_toml(path: str | Path) -> tuple[dict, dict]:
         try:
             PlantOptions.from_dict(plant)
         except ValueError as exc:
-            raise ValueError(f"config file {path}: [plant] {exc}") from None
+            raise _toml.error(origin, str(exc), table="plant", file=str(path)) from None
         scn = {**scn, "plant": {**scn.get("plant", {}), **plant}}
     if ctl.get("tuning_csv") is not None:
         tp = Path(ctl["tuning_csv"])
@@ -233,6 +222,7 @@ def read_config_toml(path: str | Path) -> tuple[dict, dict]:
         if problem:  # never opened: a FIFO or a device would be read forever
             why = (f"file {tp} not found (relative paths are read from the config file's folder)"
                    if problem == "not found" else f"{tp} is {problem}, not a regular file; give a CSV file")
-            raise ValueError(f"config file {path}: [controller] tuning_csv = {ctl['tuning_csv']!r}: {why}")
+            raise _toml.error(origin, why, table="controller", key="tuning_csv", value=ctl["tuning_csv"],
+                              file=str(path))
         ctl = dict(ctl, tuning_csv=str(tp))
     return dict(scn), dict(ctl)

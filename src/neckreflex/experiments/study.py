@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from neckreflex.analysis.metrics import TUNING_MUSCLES, muscle_activation
+from neckreflex.control.config import MODES
 from neckreflex.control.tuning import wrap_deg
 from neckreflex.experiments.output import (
     atomic_dir,
@@ -25,9 +26,10 @@ from neckreflex.experiments.output import (
     write_rows_csv,
 )
 from neckreflex.experiments.scenario import Scenario, is_multiple
+from neckreflex.errors import InputError
+from neckreflex.presets import NAMES as PRESET_NAMES
 
 HEADDROP_DIRECTIONS = (0.0, 45.0, 90.0, 135.0, 180.0)
-MODES = ("passive", "KF", "MLF", "KMLF")
 TUNING_MODES = ("KF", "MLF", "KMLF")
 TUNING_TIME_S = 0.110
 POSTURE_TIME_S = 0.200
@@ -39,7 +41,7 @@ POSTURE_POINTS = ("torso", "C7", "C6", "C5", "C4", "C3", "C2", "C1", "skull")
 MIN_RUN_S = TUNING_TIME_S
 #: upright robustness runs (SPEC §4.2): both parameter sets, the packaged 0.1 g pulse at 0.5 s;
 #: the shortest run that holds the pulse (0.5–0.6 s) and a 0.5 s settling window after it
-ROBUSTNESS_PRESETS = ("reference", "calibrated")
+ROBUSTNESS_PRESETS = PRESET_NAMES
 ROBUSTNESS_MIN_S = 1.1
 #: perturbation and release (SPEC §4.5, beyond the reference), both parameter sets, upright from
 #: neutral, KMLF: (a) the 1 g, 150 ms frontal pulse and (b) the braking profile, 3 s each; (c) the
@@ -89,25 +91,25 @@ class StudyPlan:
         for name in ("headdrop_duration_s", "upright_duration_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"study plan: {name} = {v!r} must be a finite number of seconds")
+                raise InputError(f"study plan: {name} = {v!r} must be a finite number of seconds")
             dt = Scenario.dt_s
             if not is_multiple(v, dt):
-                raise ValueError(f"study plan: {name} = {v!r} must be a whole multiple of dt = {dt:g} s")
+                raise InputError(f"study plan: {name} = {v!r} must be a whole multiple of dt = {dt:g} s")
         if not self.directions:
-            raise ValueError("study plan: at least one head-drop direction is needed")
+            raise InputError("study plan: at least one head-drop direction is needed")
         for d in self.directions:
             if not (math.isfinite(d) and -180.0 < d <= 180.0):
-                raise ValueError(f"study plan: direction {d} must be in (-180, 180] degrees")
+                raise InputError(f"study plan: direction {d} must be in (-180, 180] degrees")
         if len(set(self.directions)) != len(self.directions):
-            raise ValueError(f"study plan: duplicate directions in {self.directions}")
+            raise InputError(f"study plan: duplicate directions in {self.directions}")
         bad = [m for m in self.modes if m not in MODES]
         if bad or not self.modes:
-            raise ValueError(f"study plan: modes {bad or '()'} not among {MODES}")
+            raise InputError(f"study plan: modes {bad or '()'} not among {MODES}")
         if not (TUNING_TIME_S <= self.headdrop_duration_s <= 10.0):
-            raise ValueError(f"study plan: headdrop_duration_s {self.headdrop_duration_s} must be in "
+            raise InputError(f"study plan: headdrop_duration_s {self.headdrop_duration_s} must be in "
                              f"[{TUNING_TIME_S}, 10] s (spatial tuning is read at {TUNING_TIME_S * 1e3:.0f} ms)")
         if not (MIN_RUN_S <= self.upright_duration_s <= 60.0):
-            raise ValueError(f"study plan: upright_duration_s {self.upright_duration_s} must be in "
+            raise InputError(f"study plan: upright_duration_s {self.upright_duration_s} must be in "
                              f"[{MIN_RUN_S}, 60] s (every run is sampled at {TUNING_TIME_S * 1e3:.0f} ms)")
 
     def scenarios(self) -> list[Scenario]:
@@ -192,13 +194,13 @@ _NOTE_DIR: str | None = None
 
 def _run_one(args):
     """Worker: run and write one scenario, return what the study needs (small)."""
-    scn, run_dir, final_dir = args
+    scn, run_dir, final_dir, rc = args  # rc: the scenario's RunConfig, resolved by run_study
     from neckreflex.control.parts import default_parts
     from neckreflex.experiments.runner import run_scenario, write_run
 
     if _NOTE_DIR is not None:  # which run this worker is on, for a message if it dies
         Path(_NOTE_DIR, str(os.getpid())).write_text(scn.name)
-    out = run_scenario(scn)
+    out = run_scenario(rc)
     write_run(out, Path(run_dir), plots=True, final_dir=final_dir)
     res = out.result
     parts = default_parts()
@@ -422,14 +424,13 @@ def run_study(out_dir: Path, plan: StudyPlan | None = None, *, workers: int | No
     out_dir = Path(out_dir)
     wall0 = time.perf_counter()
     scns = plan.scenarios()
-    from neckreflex.experiments.runner import validate
+    from neckreflex.experiments.config import resolve_run
 
-    for s in scns:  # fail fast on bad configuration, before anything is written
-        validate(s)
+    configs = [resolve_run(s) for s in scns]  # fail fast on bad configuration, before anything is written
     workers, _ = effective_workers(workers, len(scns))
     with atomic_dir(out_dir, force=force) as tmp:
         # every run folder records its final path (not the temporary one)
-        args = [(s, tmp / "runs" / s.name, out_dir / "runs" / s.name) for s in scns]
+        args = [(s, tmp / "runs" / s.name, out_dir / "runs" / s.name, rc) for s, rc in zip(scns, configs)]
         results = []
         if workers <= 1:
             for a in args:
@@ -505,20 +506,20 @@ def assemble(results, plan, tmp: Path, out_dir: Path, wall0: float, *, with_stre
         headdrop.append({"mode": m, "direction_deg": d, **r["metrics"], "run_dir": r["run_dir"]})
 
     tun = tuning_rows(runs)
-    from neckreflex.control.tuning import TuningTable
-    from neckreflex.experiments.runner import get_plant, make_controller_config, plant_options
+    from neckreflex.experiments.config import resolve_run
+    from neckreflex.experiments.runner import get_plant
 
     # the tuning table the runs used (preset + --config), for the figures, labels and synergy
     # the study's own parameter set: its upright run (the last scenario may be a robustness or
     # release run of the other set)
     own = next(sc for sc in plan.scenarios() if sc.name == "upright_KMLF")
-    cfg = make_controller_config(own)
-    table = TuningTable.load(cfg.tuning_csv, normaliser=cfg.tuning_normaliser)
+    own = resolve_run(own)
+    cfg, table = own.controller, own.tuning
     strength = None
     if with_strength:
         from neckreflex.experiments.strength import strength_summary
 
-        strength = strength_summary(get_plant(5e-4, plant_options(own)), table)
+        strength = strength_summary(get_plant(5e-4, own.plant), table)
 
     # ---- figures ----
     figures.plot_headdrop_grid({k: r["kin"] for k, r in runs.items()}, plan.directions, figdir)
@@ -613,7 +614,7 @@ def assemble(results, plan, tmp: Path, out_dir: Path, wall0: float, *, with_stre
         "preset": plan.preset,
         # what every run used: the preset's controller values with --config's on top, the plant
         # options (preset + --config [plant]) and the tuning table
-        "parameters": {"controller": cfg.to_dict(), "plant": plant_options(own).to_dict(),
+        "parameters": {"controller": cfg.to_dict(), "plant": own.plant.to_dict(),
                        "tuning_table": f"{table.label} ({table.origin})",
                        "note": "a_min is set per posture (0.03 lying, 0.05 upright); the controller values "
                                "shown are the upright run's"},

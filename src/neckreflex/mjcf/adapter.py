@@ -53,6 +53,7 @@ from neckreflex.model.builder import (
     WORLD_TO_J211,
 )
 from neckreflex.mjcf.export import KEY_UPRIGHT, NUMERIC_INVWEIGHT, TEXT_PRESET, UPRIGHT_A_MIN
+from neckreflex.errors import InputError
 
 #: Tolerance of the mount check (rotation matrix entries, metres).
 MOUNT_TOL = 1e-6
@@ -119,12 +120,12 @@ class NeckAdapter:
                 act_ids.append(a)
                 part_of.append(pos[base])
         if len(set(part_of)) != self.parts.n_parts:
-            raise ValueError(f"prefix {prefix!r}: found {len(set(part_of))} of the {self.parts.n_parts} neck "
+            raise InputError(f"prefix {prefix!r}: found {len(set(part_of))} of the {self.parts.n_parts} neck "
                              "muscle parts among the model's actuators (wrong prefix, or not a neckreflex export?)")
         self.actuator_ids = np.array(act_ids, dtype=int)
         self.actuator_part = np.array(part_of, dtype=int)
         if np.any(m.actuator_trntype[self.actuator_ids] != mujoco.mjtTrn.mjTRN_TENDON):
-            raise ValueError("neck actuators must act on their tendons")
+            raise InputError("neck actuators must act on their tendons")
         self.tendon_ids = m.actuator_trnid[self.actuator_ids, 0].copy()
         adr = m.actuator_actadr[self.actuator_ids]
         self.act_adr = adr.copy() if np.all(adr >= 0) else None  # None: no activation state
@@ -137,7 +138,7 @@ class NeckAdapter:
                                    if _name(m, mujoco.mjtObj.mjOBJ_JOINT, j).startswith(prefix)
                                    and m.jnt_bodyid[j] in self._neck_body_ids()], dtype=int)
         if self.joint_ids.size != 24 or np.any(m.jnt_type[self.joint_ids] != mujoco.mjtJoint.mjJNT_HINGE):
-            raise ValueError(f"prefix {prefix!r}: expected the neck's 24 hinges, found {self.joint_ids.size}")
+            raise InputError(f"prefix {prefix!r}: expected the neck's 24 hinges, found {self.joint_ids.size}")
         self.joint_names = tuple(_name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joint_ids)
         self.qpos_adr = m.jnt_qposadr[self.joint_ids].copy()
         self.dof_adr = m.jnt_dofadr[self.joint_ids].copy()
@@ -154,7 +155,7 @@ class NeckAdapter:
         self.mount = mount
         self._mount_sid = None if mount is None else mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, mount)
         if mount is not None and self._mount_sid < 0:
-            raise ValueError(f"mount: the model has no site {mount!r}")
+            raise InputError(f"mount: the model has no site {mount!r}")
         self._torso_to_mount = OSIM_TO_WORLD  # rotation of the neck's torso in its world (= mount) frame
         self._neutral = self._neutral_rotations()
         self.preset = self._custom_text(TEXT_PRESET)
@@ -173,13 +174,13 @@ class NeckAdapter:
     def _site(self, name):
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, self.prefix + name)
         if i < 0:
-            raise ValueError(f"the model has no site {self.prefix + name!r} (prefix {self.prefix!r})")
+            raise InputError(f"the model has no site {self.prefix + name!r} (prefix {self.prefix!r})")
         return i
 
     def _body(self, name):
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, self.prefix + name)
         if i < 0:
-            raise ValueError(f"the model has no body {self.prefix + name!r} (prefix {self.prefix!r})")
+            raise InputError(f"the model has no body {self.prefix + name!r} (prefix {self.prefix!r})")
         return i
 
     def _custom_text(self, name):
@@ -209,7 +210,7 @@ class NeckAdapter:
             if not np.all(np.isfinite(q[a:a + n])):
                 bad.append(_name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint {j}")
         shown = ", ".join(repr(b) for b in bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "")
-        raise ValueError(f"{where}: data.qpos holds NaN or inf ({np.count_nonzero(~np.isfinite(q))} of {q.size} "
+        raise InputError(f"{where}: data.qpos holds NaN or inf ({np.count_nonzero(~np.isfinite(q))} of {q.size} "
                          f"values; joint(s) {shown}); give the data a finite posture (e.g. mujoco.mj_resetData)")
 
     # ------------------------------------------------------------------ frames
@@ -234,7 +235,7 @@ class NeckAdapter:
         off = Rm.T @ (scratch.site_xpos[self._sid_t1] - scratch.site_xpos[self._mount_sid])
         same_body = m.body_weldid[m.site_bodyid[self._mount_sid]] == m.body_weldid[self._bid["torso"]]
         if not same_body or np.abs(Rm.T @ Rt - self._torso_to_mount).max() > MOUNT_TOL or np.abs(off).max() > MOUNT_TOL:
-            raise ValueError(
+            raise InputError(
                 f"mount {self.mount!r}: the neck's torso is not attached in this site's frame (T1 centre "
                 f"{off * 1e3} mm from it; attach with site=host.site({self.mount!r}) and no extra frame)")
 
@@ -320,11 +321,11 @@ class NeckAdapter:
         the first time)."""
         u = np.asarray(excitation, dtype=float)
         if u.shape != (self.parts.n_parts,):
-            raise ValueError(f"excitation: expected shape ({self.parts.n_parts},), got {u.shape}")
+            raise InputError(f"excitation: expected shape ({self.parts.n_parts},), got {u.shape}")
         if not np.all((u >= 0.0) & (u <= 1.0)):  # NaN fails both comparisons
             bad = np.flatnonzero(~((u >= 0.0) & (u <= 1.0)))
             i = int(bad[0])
-            raise ValueError(f"excitation: {bad.size} of {u.size} values are NaN, inf or outside [0, 1] (first: "
+            raise InputError(f"excitation: {bad.size} of {u.size} values are NaN, inf or outside [0, 1] (first: "
                              f"part {i} {self.parts.names[i]!r} = {float(u[i])!r}); excitations are in [0, 1]")
         self.data.ctrl[self.actuator_ids] = u[self.actuator_part]
         if check_rom:
@@ -387,10 +388,10 @@ class NeckAdapter:
             why = ("the neck's actuators take the activation itself (no MuJoCo activation state; the package "
                    "plant's path)" if self.act_adr is None else
                    "the neck's muscles have MuJoCo's activation dynamics (stage 2; export --activation mujoco)")
-            raise ValueError(f"the controller's output is {getattr(ctl, 'output', None)!r}: {why}; drive them with "
+            raise InputError(f"the controller's output is {getattr(ctl, 'output', None)!r}: {why}; drive them with "
                              f"output={self.controller_output!r}")
         if abs(float(ctl.dt) - float(m.opt.timestep)) > 1e-12 * float(m.opt.timestep):
-            raise ValueError(f"the controller's dt {ctl.dt} s differs from the model's timestep {m.opt.timestep} s")
+            raise InputError(f"the controller's dt {ctl.dt} s differs from the model's timestep {m.opt.timestep} s")
         if posture:
             d.qpos[self.qpos_adr] = self.neutral_qpos()
             d.qvel[self.dof_adr] = 0.0
@@ -412,7 +413,7 @@ class NeckAdapter:
         """Rotation of a neck body (``skull``, ``C1`` … ``C7``) from its neutral orientation,
         relative to the mount, in J211 (as ``Plant.body_rotation``)."""
         if name not in self._bid:
-            raise ValueError(f"body {name!r}: not a neck body; the neck's bodies: {', '.join(self._bid)}")
+            raise InputError(f"body {name!r}: not a neck body; the neck's bodies: {', '.join(self._bid)}")
         Rm = self._mount_R()
         R = Rm.T @ self.data.xmat[self._bid[name]].reshape(3, 3) @ self._neutral[name].T
         return WORLD_TO_J211 @ R @ WORLD_TO_J211

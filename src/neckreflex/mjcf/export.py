@@ -61,6 +61,7 @@ import numpy as np
 from neckreflex.model.builder import build_model
 from neckreflex.model.hill import HillParams, f_length, f_passive, f_velocity
 from neckreflex.model.passive import PassiveParams
+from neckreflex.errors import InputError
 
 #: First line of every file this module writes (used to refuse overwriting foreign files).
 MARKER = "written by neckreflex export"
@@ -349,7 +350,7 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
     as stage 2, ctrl = excitation); see the module docstring.
     """
     if activation not in ACTIVATIONS:
-        raise ValueError(f"activation {activation!r}: must be one of {', '.join(ACTIVATIONS)}")
+        raise InputError(f"activation {activation!r}: must be one of {', '.join(ACTIVATIONS)}")
     from neckreflex.control import ControllerConfig
     from neckreflex.model.plant import PlantOptions
     from neckreflex.presets import load as load_preset
@@ -484,19 +485,19 @@ def write_mjcf(path, *, dt: float = 5e-4, overwrite: bool = True, options=None,
     tone (keyframe ``upright``) the file carries."""
     path = Path(path)
     if path.suffix.lower() != ".xml":
-        raise ValueError(f"{path}: the MJCF file name must end in .xml")
+        raise InputError(f"{path}: the MJCF file name must end in .xml")
     if path.is_symlink():  # never written through, never replaced by a file: as --out and --json
-        raise ValueError(f"{path}: is a symbolic link; give the real file's path")
+        raise InputError(f"{path}: is a symbolic link; give the real file's path")
     if path.exists():
         if path.is_dir():
-            raise ValueError(f"{path} is a folder")
+            raise InputError(f"{path} is a folder")
         if not path.is_file():  # a FIFO would block the marker check forever, a device is no file
-            raise ValueError(f"{path}: exists and is not a regular file (a FIFO, device or socket); give a file name")
+            raise InputError(f"{path}: exists and is not a regular file (a FIFO, device or socket); give a file name")
         if not written_by_us(path):
-            raise ValueError(f"{path} exists and was not written by neckreflex export; "
+            raise InputError(f"{path} exists and was not written by neckreflex export; "
                              f"refusing to overwrite it (choose another name or remove it)")
         if not overwrite:
-            raise ValueError(f"{path} exists")
+            raise InputError(f"{path} exists")
     text = mjcf_text(dt, options=options, preset=preset, activation=activation)  # options: PlantOptions (default: the preset's)
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_atomically(path, text)
@@ -538,7 +539,7 @@ def element_parts(model) -> tuple[list[str], np.ndarray]:
         nm = model.actuator(a).name.split("#")[0]
         key = next((n for n in (nm, *(nm[k:] for k in range(len(nm)))) if n in pos), None)
         if key is None:
-            raise ValueError(f"actuator {model.actuator(a).name!r} is not a neck muscle element")
+            raise InputError(f"actuator {model.actuator(a).name!r} is not a neck muscle element")
         idx.append(pos[key])
     return list(names), np.array(idx, dtype=int)
 

@@ -7,9 +7,11 @@ A preset supplies defaults: a scenario's own ``controller`` (and ``plant``) entr
 
 from __future__ import annotations
 
-import tomllib
 from importlib import resources
 from pathlib import Path
+
+from neckreflex import _toml
+from neckreflex.errors import InputError
 
 NAMES = ("reference", "calibrated")
 _TABLES = {"controller", "plant", "provenance"}
@@ -17,32 +19,27 @@ _TABLES = {"controller", "plant", "provenance"}
 
 def preset_path(name: str) -> Path:
     if name not in NAMES:
-        raise ValueError(f"unknown preset {name!r}; allowed: {', '.join(NAMES)}")
+        raise InputError(f"unknown preset {name!r}; allowed: {', '.join(NAMES)}")
     return Path(str(resources.files(__name__).joinpath(f"{name}.toml")))
 
 
 def parse(text: str, origin: str) -> dict:
     """Parse and validate a preset TOML text (``origin`` names it in errors)."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"preset {origin}: invalid TOML: {exc}") from None
-    unknown = sorted(set(doc) - _TABLES)
-    if unknown:
-        raise ValueError(f"preset {origin}: unknown table(s) {unknown}; allowed: {sorted(_TABLES)}")
-    for t in _TABLES:
-        if not isinstance(doc.get(t, {}), dict):
-            raise ValueError(f"preset {origin}: {t!r} must be a table")
+    where = f"preset {origin}"
+    doc = _toml.parse(text, where)
+    _toml.check_tables(doc, where, _TABLES)
+    for t in sorted(_TABLES):
+        _toml.table(doc, t, where)
     ctl = dict(doc.get("controller", {}))
     for k in ("mode", "a_min"):
         if k in ctl:
-            raise ValueError(f"preset {origin}: controller.{k} belongs to the scenario, not to a preset")
+            raise _toml.error(where, "belongs to the scenario, not to a preset", table="controller", key=k)
     from neckreflex.control import ControllerConfig
 
     try:
         ControllerConfig.from_dict(ctl)
     except ValueError as exc:
-        raise ValueError(f"preset {origin}: [controller] {exc}") from None
+        raise _toml.error(where, str(exc), table="controller") from None
     plant = dict(doc.get("plant", {}))
     if plant:
         check_plant_fields(plant, f"preset {origin}")
@@ -74,18 +71,18 @@ def load(name: str) -> dict:
     path = preset_path(name)
     if not path.is_file():
         if path.exists() or path.is_symlink():  # a folder, FIFO or device is never read; a dangling link
-            raise ValueError(f"preset {name!r}: {path} is not a regular file ({_kind(path)}); "
+            raise InputError(f"preset {name!r}: {path} is not a regular file ({_kind(path)}); "
                              f"restore the preset file there (`neckreflex calibrate ... --write-preset` writes it)")
-        raise ValueError(f"preset {name!r}: {path} is missing (run `neckreflex calibrate ... --write-preset`)")
+        raise InputError(f"preset {name!r}: {path} is missing (run `neckreflex calibrate ... --write-preset`)")
     key = (name, path.stat().st_mtime_ns)
     if key not in _CACHE:
         try:
             text = path.read_bytes().decode("utf-8")
         except UnicodeDecodeError as exc:
-            raise ValueError(f"preset {name!r}: {path} is not a UTF-8 text file (binary? byte {exc.start}); "
+            raise InputError(f"preset {name!r}: {path} is not a UTF-8 text file (binary? byte {exc.start}); "
                              "restore the preset file (`neckreflex calibrate ... --write-preset` writes it)") from None
         except OSError as exc:
-            raise ValueError(f"preset {name!r}: {path}: {exc.strerror or exc}") from None
+            raise InputError(f"preset {name!r}: {path}: {exc.strerror or exc}") from None
         p = parse(text, f"{name} ({path})")
         p["name"] = name
         _CACHE[key] = p
@@ -106,7 +103,7 @@ def check_plant_fields(plant: dict, where: str) -> None:
     have = plant_option_fields()
     for k in plant:
         if k not in have:
-            raise ValueError(f"{where}: plant.{k}: this plant has no option {k!r}; options: {', '.join(have)}")
+            raise InputError(f"{where}: plant.{k}: this plant has no option {k!r}; options: {', '.join(have)}")
 
 
 def apply_preset(scenario: dict, preset: dict) -> dict:

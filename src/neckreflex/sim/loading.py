@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from neckreflex.errors import InputError
+
 G = 9.81  # m/s^2, standard gravity used throughout
 
 
@@ -42,9 +44,9 @@ class TransverseGravity:
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.direction_deg):
-            raise ValueError(f"direction_deg must be finite, got {self.direction_deg}")
+            raise InputError(f"direction_deg must be finite, got {self.direction_deg}")
         if not (math.isfinite(self.g) and self.g >= 0):
-            raise ValueError(f"g must be finite and >= 0 m/s^2, got {self.g}")
+            raise InputError(f"g must be finite and >= 0 m/s^2, got {self.g}")
 
     constant = True
     #: the head support vanishes at t = 0: the dynamic onset that arms MLF
@@ -69,7 +71,7 @@ class UprightGravity:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.g) and self.g >= 0):
-            raise ValueError(f"g must be finite and >= 0 m/s^2, got {self.g}")
+            raise InputError(f"g must be finite and >= 0 m/s^2, got {self.g}")
 
     constant = True
     #: static gravity: no dynamic loading, MLF is never armed (SPEC §3.2)
@@ -110,14 +112,14 @@ class TorsoPulse:
         t = np.ascontiguousarray(self.time_s, dtype=float)
         a = np.asarray(self.accel, dtype=float)
         if t.ndim != 1 or t.size < 2:
-            raise ValueError(f"pulse {self.source}: need at least 2 samples, got {t.size}")
+            raise InputError(f"pulse {self.source}: need at least 2 samples, got {t.size}")
         if a.shape != (t.size, 3):
-            raise ValueError(f"pulse {self.source}: accel must be (n, 3), got {a.shape}")
+            raise InputError(f"pulse {self.source}: accel must be (n, 3), got {a.shape}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(a))):
-            raise ValueError(f"pulse {self.source}: non-finite value in time or acceleration")
+            raise InputError(f"pulse {self.source}: non-finite value in time or acceleration")
         if np.any(np.diff(t) <= 0):
             i = int(np.argmax(np.diff(t) <= 0))
-            raise ValueError(
+            raise InputError(
                 f"pulse {self.source}: time must be strictly increasing (sample {i + 2}: "
                 f"{t[i + 1]} s after {t[i]} s)"
             )
@@ -126,13 +128,13 @@ class TorsoPulse:
         if self.omega is not None:
             w = np.asarray(self.omega, dtype=float)
             if w.shape != (t.size, 3):
-                raise ValueError(f"pulse {self.source}: omega must be (n, 3) like accel, got {w.shape}")
+                raise InputError(f"pulse {self.source}: omega must be (n, 3) like accel, got {w.shape}")
             if not np.all(np.isfinite(w)):
-                raise ValueError(f"pulse {self.source}: non-finite value in the angular velocity")
+                raise InputError(f"pulse {self.source}: non-finite value in the angular velocity")
             peak = float(np.max(np.abs(w)))
             if peak > OMEGA_MAX_ABS_RAD_S:
                 i = int(np.argmax(np.max(np.abs(w), axis=1)))
-                raise ValueError(
+                raise InputError(
                     f"pulse {self.source}: T1 angular velocity {peak:g} rad/s at t = {t[i]:g} s is beyond "
                     f"{OMEGA_MAX_ABS_RAD_S:g} rad/s (≈ {math.degrees(OMEGA_MAX_ABS_RAD_S):,.0f} °/s), far beyond "
                     "any measured T1 motion; are wx, wy, wz in deg/s? They must be in rad/s")
@@ -141,7 +143,7 @@ class TorsoPulse:
             if alpha > ALPHA_MAX_ABS_RAD_S2:
                 slope = np.linalg.norm(np.diff(w, axis=0) / np.diff(t)[:, None], axis=1)
                 i = int(np.argmax(slope))
-                raise ValueError(
+                raise InputError(
                     f"pulse {self.source}: T1 angular acceleration {alpha:.3g} rad/s² between t = {t[i]:g} and "
                     f"{t[i + 1]:g} s is beyond {ALPHA_MAX_ABS_RAD_S2:g} rad/s² (the angular velocity jumps between "
                     "samples: is the time column in seconds and are wx, wy, wz in rad/s?)")
@@ -224,7 +226,7 @@ class TorsoPulse:
           dependent parts (Euler, centrifugal, Coriolis, gyroscopic) are the plant's to apply
           from omega and alpha (``Plant.set_frame_motion``)."""
         if self.omega is None:
-            raise ValueError(f"pulse {self.source}: no angular velocity (a translation-only pulse)")
+            raise InputError(f"pulse {self.source}: no angular velocity (a translation-only pulse)")
         n = int(n_steps)
         t = np.arange(n + 1) * float(dt)
         ts, w = self.time_s, self.omega
@@ -292,15 +294,15 @@ def omega_from_angles(time_s, angles_rad, sequence: str) -> np.ndarray:
     t = np.asarray(time_s, dtype=float)
     a = np.asarray(angles_rad, dtype=float)
     if a.shape != (t.size, 3) or t.size < 2:
-        raise ValueError(f"angles must be (n, 3) with n = {t.size} >= 2 samples, got {a.shape}")
+        raise InputError(f"angles must be (n, 3) with n = {t.size} >= 2 samples, got {a.shape}")
     if not (isinstance(sequence, str) and len(sequence) == 3 and (set(sequence) <= set("XYZ") or set(sequence) <= set("xyz"))
             and all(sequence[i].lower() != sequence[i + 1].lower() for i in range(2))):
-        raise ValueError(f"angle sequence {sequence!r}: three axes of 'XYZ' (intrinsic, upper case) or 'xyz' "
+        raise InputError(f"angle sequence {sequence!r}: three axes of 'XYZ' (intrinsic, upper case) or 'xyz' "
                          "(extrinsic, lower case), no axis twice in a row (e.g. 'ZYX')")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(a))):
-        raise ValueError("non-finite value in the angle history")
+        raise InputError("non-finite value in the angle history")
     if np.any(np.diff(t) <= 0):
-        raise ValueError("time must be strictly increasing in the angle history")
+        raise InputError("time must be strictly increasing in the angle history")
     R = Rotation.from_euler(sequence, a)
     rel = R[:-1].inv() * R[1:]  # R_kᵀ R_{k+1}: the turn of each interval in T1's own frame
     rate = rel.as_rotvec() / np.diff(t)[:, None]
@@ -385,9 +387,9 @@ def read_pulse_csv(path: str | Path, *, gravity=(0.0, 0.0, G)) -> TorsoPulse:
     path = Path(path)
     if not path.is_file():
         if path.exists():  # a FIFO or a device would be read forever; a folder is no CSV
-            raise ValueError(f"pulse file {path}: not a regular file ("
+            raise InputError(f"pulse file {path}: not a regular file ("
                              + ("a folder" if path.is_dir() else "a FIFO, device or socket") + "); give a CSV file")
-        raise ValueError(f"pulse file {path}: not found")
+        raise InputError(f"pulse file {path}: not found")
     fast = _read_pulse_fast(path)
     if fast is not None:
         arr, (_, scale, wscale) = fast
@@ -410,24 +412,24 @@ def read_pulse_csv(path: str | Path, *, gravity=(0.0, 0.0, G)) -> TorsoPulse:
                 try:
                     [float(x) for x in r]
                 except ValueError:
-                    raise ValueError(f"pulse file {path} line {ln}: non-numeric value in {r}") from None
+                    raise InputError(f"pulse file {path} line {ln}: non-numeric value in {r}") from None
             raise  # pragma: no cover - numpy refused what float() accepts
         bad = ~np.all(np.isfinite(arr), axis=1)
         if bad.any():
             i = int(np.argmax(bad))
-            raise ValueError(f"pulse file {path} line {linenos[i]}: non-finite value in {rows[i]}")
+            raise InputError(f"pulse file {path} line {linenos[i]}: non-finite value in {rows[i]}")
         big = np.any(np.abs(arr[:, 1:4]) * scale > PULSE_MAX_ABS_M_S2, axis=1)
         if wscale is not None:
             wbig = np.any(np.abs(arr[:, 4:7]) * wscale > OMEGA_MAX_ABS_RAD_S, axis=1)
             if wbig.any():
                 i = int(np.argmax(wbig))
-                raise ValueError(f"pulse file {path} line {linenos[i]}: T1 angular velocity beyond "
+                raise InputError(f"pulse file {path} line {linenos[i]}: T1 angular velocity beyond "
                                  f"{OMEGA_MAX_ABS_RAD_S:g} rad/s (≈ {math.degrees(OMEGA_MAX_ABS_RAD_S):,.0f} °/s) in "
                                  f"{rows[i]}; no measured T1 motion comes near it (wx, wy, wz are rad/s; "
                                  "use wx_deg_s,wy_deg_s,wz_deg_s for °/s)")
         if big.any():
             i = int(np.argmax(big))
-            raise ValueError(f"pulse file {path} line {linenos[i]}: acceleration beyond {PULSE_MAX_ABS_M_S2:g} m/s² "
+            raise InputError(f"pulse file {path} line {linenos[i]}: acceleration beyond {PULSE_MAX_ABS_M_S2:g} m/s² "
                              f"(≈ {PULSE_MAX_ABS_M_S2 / G:,.0f} g) in {rows[i]}; no physical T1 pulse comes near it "
                              "(the model's validity range is 2 g)")
         chunks.append(arr)
@@ -444,34 +446,34 @@ def read_pulse_csv(path: str | Path, *, gravity=(0.0, 0.0, G)) -> TorsoPulse:
                 if header is None:
                     header = [h.strip() for h in r]
                     if len(header) not in (4, 7):
-                        raise ValueError(f"pulse file {path}: the header must have 4 or 7 columns "
+                        raise InputError(f"pulse file {path}: the header must have 4 or 7 columns "
                                          f"({_HEADER_HELP}), got {','.join(header)!r}")
                     parsed = _pulse_header(header)
                     if parsed is None:
-                        raise ValueError(f"pulse file {path}: header must be {_HEADER_HELP}, got {','.join(header)!r}")
+                        raise InputError(f"pulse file {path}: header must be {_HEADER_HELP}, got {','.join(header)!r}")
                     ncol, scale, wscale = parsed
                     continue
                 if len(r) != ncol:
-                    raise ValueError(f"pulse file {path} line {reader.line_num}: expected {ncol} values, got {len(r)}")
+                    raise InputError(f"pulse file {path} line {reader.line_num}: expected {ncol} values, got {len(r)}")
                 rows.append(r)
                 linenos.append(reader.line_num)
                 if len(rows) >= _CHUNK:
                     flush()
                     if n > PULSE_MAX_SAMPLES:
-                        raise ValueError(f"pulse file {path}: more than {PULSE_MAX_SAMPLES:,} samples; "
+                        raise InputError(f"pulse file {path}: more than {PULSE_MAX_SAMPLES:,} samples; "
                                          "resample it or cut it to the span the run needs")
             flush()
     except UnicodeDecodeError:
-        raise ValueError(f"pulse file {path}: not a UTF-8 text CSV file (binary?)") from None
+        raise InputError(f"pulse file {path}: not a UTF-8 text CSV file (binary?)") from None
     except csv.Error as exc:
-        raise ValueError(f"pulse file {path}: not a CSV file ({exc})") from None
+        raise InputError(f"pulse file {path}: not a CSV file ({exc})") from None
     if header is None:
-        raise ValueError(f"pulse file {path}: empty")
+        raise InputError(f"pulse file {path}: empty")
     if n > PULSE_MAX_SAMPLES:
-        raise ValueError(f"pulse file {path}: more than {PULSE_MAX_SAMPLES:,} samples; "
+        raise InputError(f"pulse file {path}: more than {PULSE_MAX_SAMPLES:,} samples; "
                          "resample it or cut it to the span the run needs")
     if n < 2:
-        raise ValueError(f"pulse file {path}: need at least 2 samples, got {n}")
+        raise InputError(f"pulse file {path}: need at least 2 samples, got {n}")
     arr = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
     return _make_pulse(arr, scale, wscale, gravity, str(path))
 
@@ -567,7 +569,7 @@ def packaged_pulse_path(name: str) -> str:
     files = {"robustness": ROBUSTNESS_PULSE_FILE, "release": RELEASE_PULSE_FILE, "braking": BRAKING_PULSE_FILE,
              "multisine": MULTISINE_FILE}
     if name not in files:
-        raise ValueError(f"packaged pulse {name!r}: allowed {sorted(files)}")
+        raise InputError(f"packaged pulse {name!r}: allowed {sorted(files)}")
     return str(resources.files("neckreflex").joinpath("data", files[name]))
 
 

@@ -38,7 +38,6 @@ import hashlib
 import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -47,6 +46,8 @@ import numpy as np
 
 from neckreflex.studies import volunteers
 from neckreflex.studies.core import check_parameter_name, code_version, evaluate_block, resolve, run_id
+from neckreflex import _toml
+from neckreflex.errors import InputError
 
 MAX_PARAMETERS = 6  # SPEC §5 v4 (v3: four)
 #: objective of an evaluation whose simulation diverged or failed (documented in docs/study.md)
@@ -155,19 +156,14 @@ class CalibrationSpec:
 
 def parse_spec(text: str, source: str = "<spec>") -> CalibrationSpec:
     def bad(msg):
-        raise ValueError(f"calibration spec {source}: {msg}")
+        raise InputError(f"calibration spec {source}: {msg}")
 
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        bad(f"invalid TOML: {exc}")
-    tables = {"calibration", "parameters", "constraints", "fixed"}
-    if set(doc) - tables:
-        bad(f"unknown table(s) {sorted(set(doc) - tables)}; allowed: {', '.join(sorted(tables))}")
-    head = doc.get("calibration", {})
-    allowed = {"data", "preset", "seed", "max_evaluations", "popsize", "sigma0", "dt_s", "description"}
-    if not isinstance(head, dict) or set(head) - allowed:
-        bad(f"unknown [calibration] key(s) {sorted(set(head) - allowed)}; allowed: {sorted(allowed)}")
+    origin = f"calibration spec {source}"
+    doc = _toml.parse(text, origin, file=source)
+    _toml.check_tables(doc, origin, {"calibration", "parameters", "constraints", "fixed"}, file=source)
+    head = _toml.table(doc, "calibration", origin, file=source)
+    _toml.check_keys(head, origin, "calibration",
+                     {"data", "preset", "seed", "max_evaluations", "popsize", "sigma0", "dt_s", "description"}, file=source)
     pars = doc.get("parameters")
     if not isinstance(pars, list) or not pars:
         bad("declare the fitted parameters as [[parameters]] tables (name, lower, upper, source)")
@@ -267,7 +263,7 @@ def _parse_fixed(tab, bad, fitted: set) -> dict:
 def read_spec(path) -> CalibrationSpec:
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"calibration spec {path}: " + ("not a regular file" if path.exists() else "not found"))
+        raise InputError(f"calibration spec {path}: " + ("not a regular file" if path.exists() else "not found"))
     return parse_spec(path.read_text(), str(path))
 
 
@@ -282,16 +278,16 @@ def check_spec(spec: CalibrationSpec) -> dict:
     try:
         data = volunteers.load(spec.data)
     except ValueError as exc:
-        raise ValueError(f"calibration spec {spec.source}: [calibration] data: {exc}") from None
+        raise InputError(f"calibration spec {spec.source}: [calibration] data: {exc}") from None
     if spec.targets is not None:
         data = {**data, "conditions": spec.targets, "sha256": "synthetic", "path": "synthetic"}
     start = {**spec.fixed, **{p.name: _start_value(p, spec.preset) for p in spec.parameters}}
     scenarios = protocol_runs(spec, data)  # the constraint runs are checked the same way
     for cond, scn in scenarios.items():
         try:
-            validate(Scenario.from_dict(resolve(scn, start, spec.preset)))
+            resolve_run(resolve(scn, start, spec.preset))
         except (ValueError, TypeError) as exc:
-            raise ValueError(f"calibration spec {spec.source}: the {cond} protocol run at the start "
+            raise InputError(f"calibration spec {spec.source}: the {cond} protocol run at the start "
                              f"values: {exc}") from None
     return data
 
@@ -486,7 +482,7 @@ def calibrate(spec: CalibrationSpec, out_dir: Path, *, client=None,
     try:
         import cma
     except ImportError:
-        raise ValueError("calibration needs cma: pip install 'neckreflex[studies]'") from None
+        raise InputError("calibration needs cma: pip install 'neckreflex[studies]'") from None
     from neckreflex.experiments.output import folder_lock
 
     out_dir = Path(out_dir)
@@ -506,7 +502,7 @@ def _calibrate_locked(spec: CalibrationSpec, out_dir: Path, data: dict, cma, *, 
         old = json.loads(meta_path.read_text())
         if old.get("spec_sha256") != spec.sha256 or old.get("data", {}).get("sha256") != data["sha256"] \
                 or old.get("code_version") != code_version():
-            raise ValueError(f"{out_dir} holds a calibration of another spec, data or code version; "
+            raise InputError(f"{out_dir} holds a calibration of another spec, data or code version; "
                              "write to another --out")
     cols = _columns(spec)
     ev_path = out_dir / "evaluations.csv"
@@ -515,7 +511,7 @@ def _calibrate_locked(spec: CalibrationSpec, out_dir: Path, data: dict, cma, *, 
     ident = {"spec_sha256": spec.sha256, "data_sha256": data["sha256"], "code_version": code_version()}
     if ev_path.exists() and ev_path.stat().st_size > 0:
         if marker is None or {k: marker.get(k) for k in ident} != ident:
-            raise ValueError(f"{out_dir} holds evaluations of another spec, data or code version; "
+            raise InputError(f"{out_dir} holds evaluations of another spec, data or code version; "
                              "write to another --out")
     written = set(marker["files"]) if marker else set()
     write_listing_marker(out_dir, RUN_IDENTITY, "calibrate", written | set(RUN_FILES), **ident)
@@ -651,24 +647,24 @@ def check_installable(summary: dict, text: str) -> None:
     zs = [a.get("z") for a in (b.get("agreement") or {}).values()]
     if not (b.get("status") == "ok" and isinstance(f, (int, float)) and math.isfinite(f) and len(zs) == len(volunteers.MEASURES)
             and all(isinstance(z, (int, float)) and math.isfinite(z) for z in zs)):
-        raise ValueError(f"calibration: the fit's best evaluation failed, or its objective ({f!r}) or agreement "
+        raise InputError(f"calibration: the fit's best evaluation failed, or its objective ({f!r}) or agreement "
                          "is not finite; the preset was not installed")
-    doc = tomllib.loads(text)
+    doc = _toml.parse(text, "calibration: calibrated.toml")
     prov = doc.get("provenance", {})
     fo = prov.get("final_objective")
     if not (isinstance(fo, (int, float)) and math.isfinite(fo) and fo == f):
-        raise ValueError("calibration: calibrated.toml does not carry this fit's finite final_objective; "
+        raise InputError("calibration: calibrated.toml does not carry this fit's finite final_objective; "
                          "the preset was not installed")
     for name, v in b.get("parameters", {}).items():
         head, _, tail = name.partition(".")
         have = doc.get(head, {}).get(tail)
         if not (isinstance(have, (int, float)) and math.isfinite(have) and have == float(v)):
-            raise ValueError(f"calibration: calibrated.toml's {name} differs from the fit's; the preset was not installed")
+            raise InputError(f"calibration: calibrated.toml's {name} differs from the fit's; the preset was not installed")
 
 
 def _toml_value(v) -> str:
     if isinstance(v, float) and not math.isfinite(v):
-        raise ValueError(f"calibration: refusing to write a non-finite value ({v}) into a preset")
+        raise InputError(f"calibration: refusing to write a non-finite value ({v}) into a preset")
     if isinstance(v, str):
         return json.dumps(v, ensure_ascii=False)
     if isinstance(v, bool):
@@ -718,7 +714,7 @@ def preset_text(summary: dict) -> str:
                   f"source = {_toml_value(p['source'])}"]
     for m, a in summary["best"]["agreement"].items():
         if not all(math.isfinite(float(a[k])) for k in ("sim", "mean", "sd", "z")):
-            raise ValueError(f"calibration: refusing to write a preset with a non-finite agreement ({m})")
+            raise InputError(f"calibration: refusing to write a preset with a non-finite agreement ({m})")
         key = m.replace(".", "__")
         lines += ["", f"[provenance.agreement.{key}]", f"sim = {a['sim']!r}", f"mean = {a['mean']!r}",
                   f"sd = {a['sd']!r}", f"z = {a['z']!r}"]

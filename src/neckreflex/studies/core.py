@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from neckreflex.experiments.config import apply_parameters, study_scenario  # noqa: F401 (re-exported)
 from neckreflex.experiments.output import code_version  # noqa: F401 (re-exported: sweep, calibration)
+from neckreflex.errors import InputError
 
 
 #: the protocol window of the volunteer data (Wochner et al. 2022), s
@@ -54,10 +56,10 @@ def check_parameter_name(name: str) -> None:
     """Raise ValueError (one line) unless ``name`` is a known dotted parameter."""
     head, _, tail = name.partition(".")
     if head not in ("scenario", "controller", "plant") or not tail or "." in tail:
-        raise ValueError(f"parameter {name!r}: must be scenario.<field>, controller.<field> or plant.<field>")
+        raise InputError(f"parameter {name!r}: must be scenario.<field>, controller.<field> or plant.<field>")
     if head == "scenario":
         if tail not in _scenario_fields() or tail in ("controller", "plant", "name"):
-            raise ValueError(f"parameter {name!r}: Scenario has no settable field {tail!r}")
+            raise InputError(f"parameter {name!r}: Scenario has no settable field {tail!r}")
     elif head == "controller":
         from neckreflex.control import ControllerConfig
         import dataclasses
@@ -65,34 +67,16 @@ def check_parameter_name(name: str) -> None:
         known = {f.name for f in dataclasses.fields(ControllerConfig)} - {"mode", "a_min"}
         if tail not in known:
             hint = " (use scenario.mode / scenario.a_min)" if tail in ("mode", "a_min") else ""
-            raise ValueError(f"parameter {name!r}: the controller has no parameter {tail!r}{hint}")
+            raise InputError(f"parameter {name!r}: the controller has no parameter {tail!r}{hint}")
     else:
         from neckreflex.presets import check_plant_fields
 
         check_plant_fields({tail: None}, "sweep parameter")
 
 
-def apply_parameters(scenario: dict, params: dict) -> dict:
-    """A copy of ``scenario`` with dotted parameters set (interfaces: scenario.X / controller.X / plant.X)."""
-    out = {**scenario, "controller": dict(scenario.get("controller", {}))}
-    if "plant" in scenario:
-        out["plant"] = dict(scenario["plant"])
-    for name, value in params.items():
-        head, _, tail = name.partition(".")
-        if head == "scenario":
-            out[tail] = value
-        else:
-            out.setdefault(head, {})[tail] = value
-    return out
-
-
-def resolve(scenario: dict, params: dict, preset: str) -> dict:
-    """The full scenario dict of one run: base + parameters, over the named preset's values."""
-    from neckreflex.presets import apply_preset, load
-
-    scn = apply_parameters(scenario, params)
-    scn["preset"] = scn.get("preset", preset)
-    return apply_preset(scn, load(scn["preset"]))
+#: the scenario dict of one run: base + dotted parameters over the named preset's values
+#: (:func:`neckreflex.experiments.config.study_scenario`, the one place the preset is merged)
+resolve = study_scenario
 
 
 def _plain(x):

@@ -24,11 +24,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from neckreflex import _toml
+from neckreflex.errors import InputError
 
 FORMAT = "neckreflex-dataset/1"
 KINDS = ("t1_replay", "head_drop_window_maxima")
@@ -120,7 +122,7 @@ class _Err:
         self.where = where
 
     def __call__(self, msg: str):
-        raise ValueError(f"dataset {self.where}: {msg}")
+        raise InputError(f"dataset {self.where}: {msg}")
 
 
 def _read_csv(path: Path, err) -> dict[str, np.ndarray]:
@@ -274,11 +276,10 @@ def load_dataset(path) -> Dataset:
     if not man.is_file():
         err(f"no {MANIFEST} (a dataset is a folder holding {MANIFEST} and its CSV channel files)")
     try:
-        doc = tomllib.loads(man.read_text(encoding="utf-8-sig"))
+        text = man.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
         err(f"{MANIFEST}: not a UTF-8 text file")
-    except tomllib.TOMLDecodeError as exc:
-        err(f"{MANIFEST}: invalid TOML: {exc}")
+    doc = _toml.parse(text, f"dataset {err.where}: {MANIFEST}", file=str(man))
     _FILES.clear()
     _check_keys(doc, {"format", "kind", "name", "description", "source", "posture", "subjects", "duration_s",
                       "direction_deg", "mode", "input", "response", "measure", "data", "provenance"}, err, MANIFEST)
@@ -404,7 +405,7 @@ def input_pulse(ds: Dataset, subject: str | None = None):
         ch = ds.inputs[q]
         y = ch.curves.mean if subject is None else ch.curves.subjects.get(subject)
         if y is None:
-            raise ValueError(f"dataset {ds.path}: [input] channel {q} has no curve of subject {subject!r}")
+            raise InputError(f"dataset {ds.path}: [input] channel {q} has no curve of subject {subject!r}")
         return y * ch.si
 
     acc = np.column_stack([series(q) for q in ("ax", "ay", "az")])
@@ -420,7 +421,7 @@ def input_pulse(ds: Dataset, subject: str | None = None):
     try:
         return TorsoPulse(t, acc, gravity=gravity, source=src, omega=omega)
     except ValueError as exc:
-        raise ValueError(f"dataset {ds.path}: [input]: {exc}") from None
+        raise InputError(f"dataset {ds.path}: [input]: {exc}") from None
 
 
 def pulse_csv_text(pulse) -> str:
@@ -463,7 +464,7 @@ def rate_channel(ch: Channel, t_model, y_model, *, arcgen_corridor=None, iso=Tru
     if ch.window_s is not None:
         lo, hi = max(lo, ch.window_s[0]), min(hi, ch.window_s[1])
     if not hi > lo:
-        raise ValueError(f"response {ch.name}: no time in common with the run ({lo:g}-{hi:g} s)")
+        raise InputError(f"response {ch.name}: no time in common with the run ({lo:g}-{hi:g} s)")
     out: dict = {"channel": ch.name, "quantity": ch.quantity, "unit": ch.unit, "frame": ch.frame, "sign": ch.sign,
                  "start_s": lo, "end_s": hi, "n_subjects": len(c.subjects)}
     if iso:
@@ -579,26 +580,27 @@ def run_dataset(ds_path, out_dir: Path, *, presets=("reference",), config: dict 
     written."""
     from neckreflex.experiments.output import (atomic_dir, check_out_dir, prepare_out_dir, provenance, write_json,
                                                write_rows_csv)
-    from neckreflex.experiments.runner import loading_warnings, make_controller_config, plant_options
+    from neckreflex.experiments.config import controller_config as make_controller_config, plant_options
+    from neckreflex.experiments.runner import loading_warnings
     from neckreflex.experiments.scenario import Scenario
     from neckreflex.sim.loading import pulse_run_problems
 
     ds = load_dataset(ds_path)
     if ds.kind != "t1_replay":
-        raise ValueError(f"dataset {ds.path}: kind {ds.kind!r} is run by run_validation")
+        raise InputError(f"dataset {ds.path}: kind {ds.kind!r} is run by run_validation")
     config = dict(config or {})
     T = duration(ds)
     pulses = {"mean": input_pulse(ds)}
     if each_subject:
         if not ds.subjects or not all(ds.inputs[q].curves.subjects for q in ds.inputs):
-            raise ValueError(f"dataset {ds.path}: --each-subject needs per-subject input curves of every channel")
+            raise InputError(f"dataset {ds.path}: --each-subject needs per-subject input curves of every channel")
         for s in ds.subjects:
             pulses[s] = input_pulse(ds, s)
     warns = []
     for p in pulses.values():
         e, w = pulse_run_problems(p, T)
         if e:
-            raise ValueError(e)
+            raise InputError(e)
         warns += w + loading_warnings(p)
     scns = {}
     for preset in presets:
@@ -608,7 +610,7 @@ def run_dataset(ds_path, out_dir: Path, *, presets=("reference",), config: dict 
                            controller=dict(config.get("controller", {})), plant=dict(config.get("plant", {})))
             cfg, opts = make_controller_config(scn), plant_options(scn)
         except ValueError as exc:
-            raise ValueError(f"model parameters ({preset}): {exc}") from None
+            raise InputError(f"model parameters ({preset}): {exc}") from None
         scns[preset] = (scn, cfg, opts)
     check_out_dir(out_dir, force=force)
     corridors = {ch.name: arcgen_corridors(ch) for ch in ds.responses}
@@ -674,7 +676,7 @@ def _replay(ds: Dataset, scns: dict, pulses: dict, dt_s: float) -> dict:
     out = {}
     for j, res in simulate_many(jobs):
         if isinstance(res, BaseException):
-            raise ValueError(f"replay {keys[j][0]} / {keys[j][1]}: {res}") from None
+            raise InputError(f"replay {keys[j][0]} / {keys[j][1]}: {res}") from None
         out[keys[j]] = kinematics_table(res, ds.direction_deg)
     return {k: out[k] for k in keys}
 
@@ -776,14 +778,14 @@ def write_model_dataset(out_dir, *, preset="calibrated", config: dict | None = N
     channels are reproduced exactly (the round trip of tests/test_validate_dataset.py)."""
     from neckreflex.analysis.metrics import kinematics_table
     from neckreflex.control import ReflexController
-    from neckreflex.experiments.runner import make_controller_config, plant_options
+    from neckreflex.experiments.config import controller_config as make_controller_config, plant_options
     from neckreflex.experiments.scenario import Scenario
     from neckreflex.sim.batch import Job, simulate_many
     from neckreflex.sim.loading import TorsoPulse
 
     out_dir = Path(out_dir)
     if out_dir.exists():
-        raise ValueError(f"{out_dir}: exists; give a new folder")
+        raise InputError(f"{out_dir}: exists; give a new folder")
     subjects = subjects or {"S1": (0.85, 0.0), "S2": (0.95, 0.004), "S3": (1.05, -0.002), "S4": (1.15, 0.002),
                             "S5": (1.0, 0.006)}
     config = dict(config or {})

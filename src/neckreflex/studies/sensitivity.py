@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from neckreflex.studies.sweep import SweepSpec, design, fieldnames, read_results
+from neckreflex.errors import InputError
 
 BEGIN, END = "<!-- sensitivity:begin -->", "<!-- sensitivity:end -->"
 
@@ -25,9 +26,9 @@ def analyse(spec: SweepSpec, out_dir: Path, *, seed: int | None = None) -> list[
     from SALib.analyze import morris
 
     if spec.method != "morris":
-        raise ValueError(f"sweep spec {spec.source}: sensitivity needs parameters.method = \"morris\"")
+        raise InputError(f"sweep spec {spec.source}: sensitivity needs parameters.method = \"morris\"")
     if not spec.outputs:
-        raise ValueError(f"sweep spec {spec.source}: declare [[outputs]] (base, metric, label)")
+        raise InputError(f"sweep spec {spec.source}: declare [[outputs]] (base, metric, label)")
     rows = {r["run_id"]: r for r in read_results(Path(out_dir) / "results.csv", fieldnames(spec))}
     by = {(c["sample"], c["base"]): rows.get(c["run_id"]) for c in design(spec)[1]}
     d = spec.problem["num_vars"]
@@ -163,24 +164,24 @@ def check_docs(docs_dir: Path) -> Path:
     written. Raises ``ValueError`` naming ``--docs``."""
     docs_dir = Path(docs_dir)
     if not docs_dir.is_dir():
-        raise ValueError(f"--docs {docs_dir}: " + ("is not a folder (give the documentation folder that holds study.md)"
+        raise InputError(f"--docs {docs_dir}: " + ("is not a folder (give the documentation folder that holds study.md)"
                                                    if docs_dir.exists() else "no such folder"))
     study = docs_dir / "study.md"
     if study.is_symlink() or not study.is_file():
-        raise ValueError(f"--docs {docs_dir}: {study} " + ("is not a regular file" if study.exists() else "not found"))
+        raise InputError(f"--docs {docs_dir}: {study} " + ("is not a regular file" if study.exists() else "not found"))
     try:
         text = study.read_text()
     except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"--docs {docs_dir}: {study} cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
+        raise InputError(f"--docs {docs_dir}: {study} cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
     if BEGIN not in text or END not in text:
-        raise ValueError(f"--docs {docs_dir}: {study} has no section marked {BEGIN} … {END}")
+        raise InputError(f"--docs {docs_dir}: {study} has no section marked {BEGIN} … {END}")
     fig = docs_dir / "figures"
     if (fig.exists() or fig.is_symlink()) and not fig.is_dir():
-        raise ValueError(f"--docs {docs_dir}: {fig} is not a folder")
+        raise InputError(f"--docs {docs_dir}: {fig} is not a folder")
     import os
 
     if not os.access(study, os.W_OK) or not os.access(fig if fig.is_dir() else docs_dir, os.W_OK | os.X_OK):
-        raise ValueError(f"--docs {docs_dir}: not writable")
+        raise InputError(f"--docs {docs_dir}: not writable")
     return study
 
 
@@ -192,7 +193,7 @@ def update_docs(docs_dir: Path, out_dir: Path, md: str) -> Path:
     study = docs_dir / "study.md"
     text = study.read_text()
     if BEGIN not in text or END not in text:
-        raise ValueError(f"{study}: no section marked {BEGIN} … {END}")
+        raise InputError(f"{study}: no section marked {BEGIN} … {END}")
     (docs_dir / "figures").mkdir(exist_ok=True)
     for ext in ("png", "svg"):
         shutil.copyfile(Path(out_dir) / "figures" / f"sensitivity_morris.{ext}", docs_dir / "figures" / f"sensitivity_morris.{ext}")

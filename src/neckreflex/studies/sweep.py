@@ -19,7 +19,6 @@ import os
 import shutil
 import tempfile
 import time
-import tomllib
 from dataclasses import dataclass, field
 from collections.abc import Sequence
 from pathlib import Path
@@ -29,6 +28,8 @@ import numpy as np
 
 from neckreflex import __version__
 from neckreflex.studies.core import METRICS, check_parameter_name, code_version, evaluate, resolve, run_id
+from neckreflex import _toml
+from neckreflex.errors import InputError
 
 METHODS = ("grid", "list", "morris", "sobol", "lhs")
 #: a plan of more runs than this (parameter points x base scenarios, counted before any point is
@@ -80,7 +81,7 @@ def _flatten_names(d: dict, where: str, prefix: str = "") -> dict:
         sub = _flatten_names(v, where, name + ".") if isinstance(v, dict) else {name: v}
         for n, x in sub.items():
             if n in out:  # "a.b" = [...] beside a.b = [...]: one would silently replace the other
-                raise ValueError(f"sweep spec {where}: parameter {n!r} is given twice (a quoted "
+                raise InputError(f"sweep spec {where}: parameter {n!r} is given twice (a quoted "
                                  f"\"{n}\" key and a dotted {n} key name the same parameter); give it once")
             out[n] = x
     return out
@@ -141,21 +142,13 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
     The plan's size is counted before any point is made: above ``max_runs`` runs (None: no soft
     limit, the CLI's --yes) or :data:`HARD_MAX_PLAN_RUNS` it is refused (``ValueError``)."""
     def bad(msg):
-        raise ValueError(f"sweep spec {source}: {msg}")
+        raise InputError(f"sweep spec {source}: {msg}")
 
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        bad(f"invalid TOML: {exc}")
-    unknown = sorted(set(doc) - SPEC_TABLES)
-    if unknown:
-        bad(f"unknown table(s) {unknown}; allowed: {sorted(SPEC_TABLES)}")
-    head = doc.get("sweep", {})
-    if not isinstance(head, dict):
-        bad("[sweep] must be a table")
-    allowed_head = {"preset", "seed", "name", "description", "batch_size"}
-    if set(head) - allowed_head:
-        bad(f"unknown [sweep] key(s) {sorted(set(head) - allowed_head)}; allowed: {sorted(allowed_head)}")
+    origin = f"sweep spec {source}"
+    doc = _toml.parse(text, origin, file=source)
+    _toml.check_tables(doc, origin, SPEC_TABLES, file=source)
+    head = _toml.table(doc, "sweep", origin, file=source)
+    _toml.check_keys(head, origin, "sweep", {"preset", "seed", "name", "description", "batch_size"}, file=source)
     preset = preset or head.get("preset", "reference")
     from neckreflex.presets import NAMES
 
@@ -222,7 +215,7 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
         problem_ = plan_size_problem(n_points, len(bases), source,
                                      " x ".join(str(len(vals[n])) for n in names) + " grid", max_runs)
         if problem_:
-            raise ValueError(problem_)
+            raise InputError(problem_)
         points = GridPoints(names, [vals[n] for n in names])
     elif method == "list":
         pts = par.get("points")
@@ -232,7 +225,7 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
             bad("[[parameters.points]] entries must be tables")
         problem_ = plan_size_problem(len(pts), len(bases), source, f"{len(pts)} listed", max_runs)
         if problem_:
-            raise ValueError(problem_)
+            raise InputError(problem_)
         points = [_flatten_names(p, source) for p in pts]
         names = sorted({k for p in points for k in p})
         n_rep = len(points) - len({json.dumps(p, sort_keys=True, default=str) for p in points})
@@ -255,7 +248,7 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
                          "sobol": (n * (k_ + 2), f"{n} x {k_ + 2} Saltelli")}.get(method, (n, f"{n} samples"))
         problem_ = plan_size_problem(n_points, len(bases), source, how, max_runs)
         if problem_:
-            raise ValueError(problem_)
+            raise InputError(problem_)
         problem = {"num_vars": len(names), "names": names, "bounds": [list(map(float, bounds[k])) for k in names]}
         try:
             if method == "morris":
@@ -293,7 +286,7 @@ def parse_spec(text: str, source: str = "<spec>", *, preset: str | None = None, 
 def read_spec(path: str | Path, *, preset: str | None = None, max_runs: int | None = MAX_PLAN_RUNS) -> SweepSpec:
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"sweep spec {path}: " + ("not a regular file" if path.exists() else "not found"))
+        raise InputError(f"sweep spec {path}: " + ("not a regular file" if path.exists() else "not found"))
     return parse_spec(path.read_text(), str(path), preset=preset, base_dir=path.parent, max_runs=max_runs)
 
 
@@ -303,8 +296,7 @@ def iter_design(spec: SweepSpec, *, check: bool = True):
     repeated in a sample, as Morris trajectories may share points, is one run). A generator:
     the plan is made one run at a time, only its run ids are kept. ``check``: validate each run
     (bad values are reported before the first simulation step)."""
-    from neckreflex.experiments.runner import validate
-    from neckreflex.experiments.scenario import Scenario
+    from neckreflex.experiments.config import resolve_run
 
     version = code_version()
     seen = set()
@@ -313,9 +305,9 @@ def iter_design(spec: SweepSpec, *, check: bool = True):
             scn = resolve(b, p, spec.preset)
             if check:
                 try:
-                    validate(Scenario.from_dict(scn))
+                    resolve_run(scn)
                 except (ValueError, TypeError) as exc:
-                    raise ValueError(f"sweep spec {spec.source}: base {b['name']!r} with {p}: {exc}") from None
+                    raise InputError(f"sweep spec {spec.source}: base {b['name']!r} with {p}: {exc}") from None
             rid = run_id(scn, p, version)
             cell = {"run_id": rid, "base": b["name"], "sample": i, "params": p}
             if rid in seen:
@@ -361,7 +353,7 @@ def read_results(path: Path, expected: list[str] | None = None) -> list[dict]:
     with path.open(newline="") as fh:
         r = csv.DictReader(fh)
         if expected is not None and r.fieldnames != expected:
-            raise ValueError(f"{path}: its columns differ from this sweep's; write to another --out")
+            raise InputError(f"{path}: its columns differ from this sweep's; write to another --out")
         return list(r)
 
 
@@ -434,12 +426,12 @@ def scratch_base() -> Path:
     no writable candidate at all (Python's ``tempfile`` rule)."""
     env = os.environ.get("TMPDIR")
     if env and not (os.path.isdir(env) and os.access(env, os.W_OK | os.X_OK)):
-        raise ValueError(f"TMPDIR={env}: is not a writable folder, and the embedded Dask cluster needs a "
+        raise InputError(f"TMPDIR={env}: is not a writable folder, and the embedded Dask cluster needs a "
                          "temporary folder; set TMPDIR to a writable folder (or unset it)")
     try:
         return Path(tempfile.gettempdir())
     except (FileNotFoundError, OSError) as exc:
-        raise ValueError(f"no writable temporary folder ({exc}); the embedded Dask cluster needs one: set "
+        raise InputError(f"no writable temporary folder ({exc}); the embedded Dask cluster needs one: set "
                          "TMPDIR to a writable folder") from None
 
 
@@ -466,16 +458,16 @@ def probe_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S) -> Non
         u = urlsplit(address if "://" in address else f"tcp://{address}")
         host, port = u.hostname, u.port
     except ValueError as exc:
-        raise ValueError(f"not an address of the form tcp://host:port ({exc})") from None
+        raise InputError(f"not an address of the form tcp://host:port ({exc})") from None
     if not host or port is None:
-        raise ValueError("not an address of the form tcp://host:port")
+        raise InputError("not an address of the form tcp://host:port")
     try:
         sock = socket.create_connection((host, port), timeout=timeout_s)
     except socket.timeout:
-        raise ValueError(f"no connection within {timeout_s:g} s (an unreachable host or a "
+        raise InputError(f"no connection within {timeout_s:g} s (an unreachable host or a "
                          "firewall?); is this the scheduler's address?") from None
     except OSError as exc:
-        raise ValueError(f"cannot connect ({exc.strerror or exc})") from None
+        raise InputError(f"cannot connect ({exc.strerror or exc})") from None
     try:
         sock.settimeout(timeout_s)
         head = b""
@@ -488,15 +480,15 @@ def probe_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S) -> Non
         except socket.timeout:
             pass
         except OSError as exc:
-            raise ValueError(f"the connection failed ({exc.strerror or exc})") from None
+            raise InputError(f"the connection failed ({exc.strerror or exc})") from None
     finally:
         sock.close()
     if not head:
-        raise ValueError(f"it accepted the connection but sent nothing within {timeout_s:g} s: not a Dask "
+        raise InputError(f"it accepted the connection but sent nothing within {timeout_s:g} s: not a Dask "
                          "scheduler (a web server?)")
     if len(head) < 8 or struct.unpack("<Q", head)[0] > _MAX_HANDSHAKE_BYTES:
         shown = head.decode("ascii", "replace").encode("unicode_escape").decode()
-        raise ValueError(f"it answered with bytes that are not Dask's protocol ({shown!r}...): not a Dask "
+        raise InputError(f"it answered with bytes that are not Dask's protocol ({shown!r}...): not a Dask "
                          "scheduler (a web server?)")
 
 
@@ -506,7 +498,7 @@ def open_client(workers: int = 2, scheduler: str | None = None, *, connect_timeo
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
-        raise ValueError("dask.distributed is needed: pip install 'neckreflex[studies]'") from None
+        raise InputError("dask.distributed is needed: pip install 'neckreflex[studies]'") from None
     import logging
 
     if scheduler:
@@ -515,16 +507,16 @@ def open_client(workers: int = 2, scheduler: str | None = None, *, connect_timeo
         try:
             probe_scheduler(scheduler, dask.utils.parse_timedelta(connect_timeout))
         except ValueError as exc:
-            raise ValueError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+            raise InputError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
         try:
             return Client(scheduler, timeout=connect_timeout)
         except (OSError, TimeoutError) as exc:
-            raise ValueError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+            raise InputError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
         except Exception as exc:  # noqa: BLE001 - whatever the far end said (a MemoryError included)
-            raise ValueError(f"the Dask scheduler {scheduler} did not answer as one ({type(exc).__name__}: "
+            raise InputError(f"the Dask scheduler {scheduler} did not answer as one ({type(exc).__name__}: "
                              f"{exc})") from None
     if workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+        raise InputError(f"--workers must be >= 1, got {workers}")
     scratch_base()
     import dask
 
@@ -609,7 +601,7 @@ def blocks(tasks: list[dict], workers: int, batch_size: int | None = None) -> li
 
     B = DEFAULT_BATCH_SIZE if batch_size is None else int(batch_size)
     if B < 1:
-        raise ValueError(f"batch size must be >= 1, got {batch_size}")
+        raise InputError(f"batch size must be >= 1, got {batch_size}")
     if not tasks:
         return []
     W = max(1, int(workers))
@@ -651,7 +643,7 @@ def execute(tasks: list[dict], client, on_row: Callable[[dict], None], *, batch_
     bad = {w: v for w, v in theirs.items() if v != mine}
     if bad:
         w, v = next(iter(bad.items()))
-        raise ValueError(f"Dask worker {w} runs neckreflex {v}, this client {mine}: install the same code on every worker")
+        raise InputError(f"Dask worker {w} runs neckreflex {v}, this client {mine}: install the same code on every worker")
     dts = sorted({float(t["scenario"].get("dt_s", 5e-4)) for t in tasks})
     client.run(_warm, dts)
     n_workers = max(1, len(theirs))
@@ -720,10 +712,10 @@ def _run_sweep_locked(spec, out_dir, planned: int, *, workers, scheduler, keep_r
     if meta_path.exists():
         old = json.loads(meta_path.read_text())
         if old.get("spec_sha256") != spec.sha256 or old.get("preset") != spec.preset:
-            raise ValueError(f"{out_dir} holds a sweep of another spec or preset; write to another --out")
+            raise InputError(f"{out_dir} holds a sweep of another spec or preset; write to another --out")
         theirs = old.get("code_version", old.get("neckreflex_version"))  # older folders: one key
         if theirs != code_version():
-            raise ValueError(f"{out_dir} holds results of code version {theirs}, this is "
+            raise InputError(f"{out_dir} holds results of code version {theirs}, this is "
                              f"{code_version()}; write to another --out")
     results = out_dir / "results.csv"
     done = {r["run_id"] for r in dedupe_results(results, names)}

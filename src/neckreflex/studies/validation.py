@@ -30,22 +30,20 @@ def run_validation(out_dir: Path, presets: list[str], *, dt_s: float = 5e-4, dat
     :func:`~neckreflex.experiments.output.prepare_out_dir`: temporary folders of a killed earlier
     run are removed, ``notify(message)`` told of each)."""
     from neckreflex.experiments.output import atomic_dir, prepare_out_dir, write_json
-    from neckreflex.experiments.runner import run_scenario, validate, write_run
-    from neckreflex.experiments.scenario import Scenario
+    from neckreflex.experiments.config import resolve_run
+    from neckreflex.experiments.runner import run_scenario, write_run
     from neckreflex.presets import load
     from neckreflex.studies.core import run_metrics
 
     data = volunteers.load(data_name)
     base = volunteers.protocol_scenarios(data, dt_s=dt_s)
-    scns = {(p, c): Scenario.from_dict({**resolve(s, {}, p), "name": f"{p}_{c}"}) for p in presets for c, s in base.items()}
-    for s in scns.values():
-        validate(s)
+    runs = {(p, c): resolve_run({**resolve(s, {}, p), "name": f"{p}_{c}"}) for p in presets for c, s in base.items()}
     out_dir = prepare_out_dir(out_dir, force=force, notify=notify)  # input good: stale temporaries go
     with atomic_dir(out_dir, force=force) as tmp:
         kin, rows = {}, {p: {} for p in presets}
-        for (p, c), scn in scns.items():
-            out = run_scenario(scn)
-            write_run(out, tmp / "runs" / scn.name, plots=False)
+        for (p, c), rc in runs.items():
+            out = run_scenario(rc)
+            write_run(out, tmp / "runs" / rc.scenario.name, plots=False)
             kin[(p, c)] = out.kinematics
             rows[p][c] = {"status": "ok", **run_metrics(out)}
         agree = {p: volunteers.agreement(rows[p], data) for p in presets}
@@ -59,7 +57,7 @@ def run_validation(out_dir: Path, presets: list[str], *, dt_s: float = 5e-4, dat
                 r["within_one_sd"] = bool(r["rebound_sd"] <= 1.0)
         summary = {
             "code_version": code_version(), "presets": presets,
-            "preset_provenance": {p: load(p)["provenance"] for p in presets},
+            "preset_provenance": {p: next(rc.provenance for (q, _), rc in runs.items() if q == p) for p in presets},
             "data": {"path": data["path"], "sha256": data["sha256"], "citation": data["citation"], "cohort": "training"},
             "protocol": {c: {k: v for k, v in s.items() if k != "name"} for c, s in base.items()},
             "agreement": agree,

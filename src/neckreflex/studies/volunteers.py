@@ -12,6 +12,7 @@ from importlib import resources
 from pathlib import Path
 
 from neckreflex.studies.core import sha256_file
+from neckreflex.errors import InputError
 
 TRAINING = "falling_heads_training"
 #: (condition, measure) -> (metric column of a sweep row, key of the mean, key of the SD)
@@ -30,9 +31,9 @@ def data_path(name: str = TRAINING) -> Path:
         return Path(str(resources.files("neckreflex").joinpath("data", f"{TRAINING}.json")))
     p = Path(name)
     if p.exists() and not p.is_file():
-        raise ValueError(f"volunteer data {name!r}: not a regular file (give a JSON file, or {TRAINING!r})")
+        raise InputError(f"volunteer data {name!r}: not a regular file (give a JSON file, or {TRAINING!r})")
     if not p.is_file():
-        raise ValueError(f"volunteer data {name!r}: not found (the packaged set is {TRAINING!r})")
+        raise InputError(f"volunteer data {name!r}: not found (the packaged set is {TRAINING!r})")
     return p
 
 
@@ -46,7 +47,7 @@ def load(name: str = TRAINING) -> dict:
             c = conds[cond]
             float(c["loading_direction_deg"])
             if not (float(c[mk]) > 0 and float(c[sk]) > 0):
-                raise ValueError(f"{cond}: {mk} and {sk} must be > 0")
+                raise InputError(f"{cond}: {mk} and {sk} must be > 0")
     except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, json.JSONDecodeError):
             why = f"not a JSON file ({exc.msg} at line {exc.lineno} column {exc.colno})"
@@ -58,7 +59,7 @@ def load(name: str = TRAINING) -> dict:
             why = exc.strerror or str(exc)
         else:
             why = str(exc)
-        raise ValueError(f"volunteer data {path}: {why} (needs conditions.supine/prone with "
+        raise InputError(f"volunteer data {path}: {why} (needs conditions.supine/prone with "
                          "loading_direction_deg, window maxima and SDs)") from None
     return {"path": str(path), "sha256": sha256_file(path), "conditions": conds,
             "citation": doc.get("study", ""), "dataset": doc.get("dataset", "")}

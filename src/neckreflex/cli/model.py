@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from neckreflex.cli_errors import EXIT_CODES_HELP, guarded, route_mujoco_warnings
+from neckreflex.cli.errors import EXIT_CODES_HELP, guarded, route_mujoco_warnings
 from neckreflex.experiments.output import check_json_file, write_json_file
 
 model_app = typer.Typer(help="Inspect the head-neck model.", no_args_is_help=True,

@@ -325,7 +325,7 @@ def test_14_interrupted_sweep_is_one_error_line(tmp_path):
 
 def test_14_dask_log_lines_are_one_warning_line_in_client_and_workers(tmp_path):
     code = ("import logging\n"
-            "from neckreflex.cli_errors import route_dask_logs\n"
+            "from neckreflex.cli.errors import route_dask_logs\n"
             "route_dask_logs()\n"
             "from neckreflex.studies.sweep import close_client, open_client\n"
             "c = open_client(1)\n"

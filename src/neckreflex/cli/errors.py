@@ -1,8 +1,11 @@
 """Exit codes and one-line error handling shared by every ``neckreflex`` command.
 
 Every command is wrapped in :func:`guarded`: whatever goes wrong ends as ONE line on stderr
-(``error: …``) and a documented exit code, never a traceback (set ``NECKREFLEX_DEBUG=1`` to
-see the traceback of an unexpected error). SIGTERM and SIGHUP are handled like SIGINT: the
+(``error: …``) and a documented exit code, never a traceback. Exit 2 ("bad input") is given for
+the project's own input errors (:class:`neckreflex.errors.InputError` and its subclasses), a file
+that cannot be read or written, and the command line's usage errors; any other exception is an
+internal error: exit 1, ``error: internal error: …`` (``neckreflex --debug …`` or
+``NECKREFLEX_DEBUG=1`` prints its traceback too). SIGTERM and SIGHUP are handled like SIGINT: the
 running command unwinds (worker processes stopped, temporary folders removed) and exits 130.
 
 Exit codes:
@@ -40,8 +43,8 @@ EXIT_INTERRUPTED = 130
 
 #: one paragraph for every command's ``--help`` (and the README's "Exit codes" section)
 EXIT_CODES_HELP = (
-    "Exit codes: 0 ok; 1 a run failed (worker process died, internal error); 2 bad input or "
-    "output folder refused (nothing simulated or written); 3 simulation diverged; "
+    "Exit codes: 0 ok; 1 a run failed (worker process died, internal error: --debug shows its "
+    "traceback); 2 bad input or output folder refused (nothing simulated or written); 3 simulation diverged; "
     "130 interrupted (SIGINT/SIGTERM/SIGHUP; no partial output left)."
 )
 
@@ -116,24 +119,41 @@ def _one_line(msg: str) -> str:
 
 
 def describe_exception(exc: BaseException) -> tuple[int, str]:
-    """(exit code, one-line message) for an exception raised by a command."""
+    """(exit code, one-line message) for an exception raised by a command.
+
+    Exit 2 only for bad input: :class:`neckreflex.errors.InputError`, a file that is not text
+    (``UnicodeDecodeError``) or that cannot be read or written (an ``OSError``). Any
+    other exception, a plain ``ValueError`` included, is an internal error (exit 1)."""
+    from neckreflex.errors import InputError
     from neckreflex.sim.loop import SimulationDiverged
 
     if isinstance(exc, SimulationDiverged):
         return EXIT_DIVERGED, str(exc)
+    if isinstance(exc, InputError):
+        return EXIT_BAD_INPUT, str(exc)
     if isinstance(exc, UnicodeDecodeError):  # a ValueError, but its text names no file
         return EXIT_BAD_INPUT, f"a file is not UTF-8 text (binary file?): {exc}"
-    if isinstance(exc, ValueError):
-        return EXIT_BAD_INPUT, str(exc)
-    if isinstance(exc, OSError):  # a file that cannot be read or written
+    if isinstance(exc, OSError):  # a file or folder that cannot be read or written: the environment
         if exc.strerror:
             return EXIT_BAD_INPUT, f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
         return EXIT_BAD_INPUT, str(exc)
     cls = type(exc).__name__
     if cls == "BrokenProcessPool" or getattr(exc, "worker_died", False):
         return EXIT_FAILED, str(exc) or "a worker process died unexpectedly"
-    return EXIT_FAILED, (f"internal error {cls}: {exc} (please report it; NECKREFLEX_DEBUG=1 "
-                         f"shows the traceback)")
+    return EXIT_FAILED, (f"internal error: {cls}: {exc} (please report it; `neckreflex --debug ...` "
+                         f"or NECKREFLEX_DEBUG=1 shows the traceback)")
+
+
+_debug: list[bool] = [False]
+
+
+def set_debug(on: bool) -> None:
+    """``--debug``: print the traceback of an internal error (as ``NECKREFLEX_DEBUG=1`` does)."""
+    _debug[0] = bool(on)
+
+
+def debug_enabled() -> bool:
+    return _debug[0] or os.environ.get("NECKREFLEX_DEBUG", "").strip() not in ("", "0")
 
 
 _mj_warned: list[str] = []
@@ -190,7 +210,7 @@ class OneLineLogFormatter(logging.Formatter):
 #: environment): distributed's own levels, every line through :class:`OneLineLogFormatter`
 DASK_LOGGING = {
     "version": 1, "disable_existing_loggers": False,
-    "formatters": {"one_line": {"()": "neckreflex.cli_errors.OneLineLogFormatter"}},
+    "formatters": {"one_line": {"()": "neckreflex.cli.errors.OneLineLogFormatter"}},
     "handlers": {"stderr": {"class": "logging.StreamHandler", "formatter": "one_line", "stream": "ext://sys.stderr"}},
     "loggers": {"distributed": {"level": "INFO", "handlers": ["stderr"], "propagate": False},
                 "distributed.client": {"level": "WARNING"}, "bokeh": {"level": "ERROR"},
@@ -231,9 +251,9 @@ def guarded(func):
             if received_signal():  # e.g. a worker killed by the same SIGTERM broke the pool
                 echo_error(f"interrupted by {received_signal()}; nothing partial was left behind")
                 raise typer.Exit(code=EXIT_INTERRUPTED) from None
-            if os.environ.get("NECKREFLEX_DEBUG"):
-                traceback.print_exc()
             code, msg = describe_exception(exc)
+            if code == EXIT_FAILED and debug_enabled():  # an internal error: where it came from
+                traceback.print_exc()
             echo_error(msg)
             raise typer.Exit(code=code) from None
         finally:
@@ -278,5 +298,5 @@ def check_gl_environment() -> str | None:
 __all__ = [
     "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_DIVERGED", "EXIT_INTERRUPTED",
     "EXIT_CODES_HELP", "Interrupted", "guarded", "route_mujoco_warnings", "route_dask_logs", "fail", "warn", "note", "echo_error",
-    "describe_exception", "received_signal", "install_signal_handlers", "restore_signal_handlers", "check_gl_environment",
+    "describe_exception", "set_debug", "debug_enabled", "received_signal", "install_signal_handlers", "restore_signal_handlers", "check_gl_environment",
 ]

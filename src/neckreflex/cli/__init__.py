@@ -9,8 +9,9 @@ import typer
 
 from neckreflex import __version__
 
-from neckreflex.cli_errors import (EXIT_CODES_HELP, check_gl_environment, fail, guarded, note,
-                                   route_mujoco_warnings, warn)
+from neckreflex.cli.errors import (EXIT_CODES_HELP, check_gl_environment, fail, guarded, note,
+                                   route_mujoco_warnings, set_debug, warn)
+from neckreflex.errors import ConfigError, InputError
 
 app = typer.Typer(
     name="neckreflex",
@@ -39,15 +40,15 @@ def _root(
     version: bool = typer.Option(
         False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
     ),
+    debug: bool = typer.Option(
+        False, "--debug", help="On an internal error (exit 1), also print its traceback (as NECKREFLEX_DEBUG=1 does)."
+    ),
 ) -> None:
     """neckreflex command line."""
+    set_debug(debug)
     problem = check_gl_environment()  # before anything imports mujoco
     if problem:
         warn(problem)
-
-
-def _fail(msg: str) -> None:  # kept for callers of the old helper
-    fail(msg)
 
 
 def _input_file(path: Path | None, what: str) -> None:
@@ -80,29 +81,24 @@ def simulate(
     Every input (options, config file, pulse CSV, tuning table, output folder) is checked
     before the first simulation step; a bad one is reported in one line (exit code 2).
     """
+    from neckreflex.experiments.config import resolve_run, scenario_from_sources
     from neckreflex.experiments.output import check_out_dir, prepare_out_dir
-    from neckreflex.experiments.runner import run_scenario, validate, write_run
-    from neckreflex.experiments.scenario import Scenario, read_config_toml
+    from neckreflex.experiments.runner import run_scenario, write_run
 
     _input_file(config, "config file")
     _input_file(pulse, "pulse file")
     out_dir = check_out_dir(out, force=force)  # refused before anything; stale temporaries later
-    scn_over, ctl_over = read_config_toml(config) if config else ({}, {})
     given = {"mode": mode, "direction_deg": direction, "duration_s": duration, "posture": posture,
              "dt_s": dt, "a_min": a_min, "pulse_file": str(pulse) if pulse else None, "preset": preset}
-    merged = {"name": out_dir.name or "run", **scn_over, **{k: v for k, v in given.items() if v is not None}}
-    merged["controller"] = {**scn_over.get("controller", {}), **ctl_over}
-    if a_min is not None:  # the command line wins over a config file's [controller] a_min
-        merged["controller"].pop("a_min", None)
-    scn = Scenario.from_dict(merged)
-    loading, cfg = validate(scn)
-    _check_tuning(cfg)
-    early = _loading_checks(loading, scn)  # before the first step: a diverging run still gets them
+    rc = resolve_run(scenario_from_sources(out_dir.name or "run", config, given))  # every input checked here
+    scn = rc.scenario
+    _check_tuning(rc.tuning)
+    early = _loading_checks(rc.loading, scn)  # before the first step: a diverging run still gets them
     out_dir = prepare_out_dir(out, force=force, notify=note)  # input good: now remove stale temporaries
     for w in early:
         warn(w)
     route_mujoco_warnings()
-    res = run_scenario(scn)
+    res = run_scenario(rc)
     res.warnings[:0] = [w for w in early if w not in res.warnings]  # summary.json lists them too
     extra = {}
     if scn.posture == "upright":  # with or without a pulse: settled by the end? (SPEC 4.2)
@@ -131,13 +127,11 @@ def simulate(
                        "SPEC 4.2: < 2 mm, 15 mm, 5°)")
 
 
-def _check_tuning(cfg) -> None:
+def _check_tuning(table) -> None:
     """Refuse (exit 2) a tuning_normaliser that makes the weights absurd for the run's table."""
-    from neckreflex.control.tuning import TuningTable
-
     try:
-        TuningTable.load(cfg.tuning_csv, cfg.tuning_normaliser).check_weights()
-    except ValueError as exc:
+        table.check_weights()
+    except ValueError as exc:  # check_weights' own refusal (library use may want such a table)
         fail(f"controller: {exc}")
 
 
@@ -201,8 +195,8 @@ def reproduce(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from neckreflex.experiments.config import read_model_overrides, resolve_run
     from neckreflex.experiments.output import check_out_dir, prepare_out_dir
-    from neckreflex.experiments.scenario import read_config_toml
     from neckreflex.experiments.study import StudyPlan, effective_workers, run_study
 
     out_dir = check_out_dir(out, force=force)  # refused before anything; stale temporaries later
@@ -211,7 +205,7 @@ def reproduce(
         try:
             dirs = tuple(float(x) for x in directions.split(",") if x.strip())
         except ValueError:
-            raise ValueError(f"--directions must be comma-separated numbers, got {directions!r}") from None
+            raise InputError(f"--directions must be comma-separated numbers, got {directions!r}") from None
         plan = replace(plan, directions=dirs)
     if headdrop_duration is not None:
         plan = replace(plan, headdrop_duration_s=headdrop_duration)
@@ -219,18 +213,14 @@ def reproduce(
         plan = replace(plan, upright_duration_s=upright_duration)
     if config:
         _input_file(config, "config file")
-        scn_over, ctl_over = read_config_toml(config)
-        plant_over = scn_over.pop("plant", {})
-        if scn_over:
-            raise ValueError(f"config file {config}: reproduce takes only [controller] and [plant] tables")
+        ctl_over, plant_over = read_model_overrides(
+            config, why_no_scenario="reproduce takes only [controller] and [plant] tables")
         if "a_min" in ctl_over:
-            raise ValueError(f"config file {config}: [controller] a_min: the study sets a_min by posture "
-                             "(0.03 lying, 0.05 upright, SPEC 3.3); remove it, or use simulate for one run")
+            raise ConfigError(f"config file {config}: [controller] a_min: the study sets a_min by posture "
+                              "(0.03 lying, 0.05 upright, SPEC 3.3); remove it, or use simulate for one run",
+                              file=str(config), field="controller.a_min")
         plan = replace(plan, controller=tuple(sorted(ctl_over.items())), plant=tuple(sorted(plant_over.items())))
-        from neckreflex.control import ControllerConfig
-        from neckreflex.presets import load as load_preset
-
-        _check_tuning(ControllerConfig.from_dict({**load_preset(preset)["controller"], **ctl_over}))
+        _check_tuning(resolve_run(replace(plan, preset=preset).scenarios()[0]).tuning)
     plan = replace(plan, preset=preset, release=perturbation)
     n = len(plan.scenarios())
     out_dir = prepare_out_dir(out, force=force, notify=note)
@@ -277,7 +267,7 @@ def _print_study_warnings(warnings: list[str]) -> None:
 
 def _register_model_commands() -> None:
     try:
-        from neckreflex.cli_model import model_app, strength
+        from neckreflex.cli.model import model_app, strength
     except ImportError:  # pragma: no cover - during development only
         return
     app.add_typer(model_app, name="model", help="Inspect the head-neck model.")
@@ -288,7 +278,7 @@ _register_model_commands()
 
 
 def _register_export_commands() -> None:
-    from neckreflex.cli_export import export
+    from neckreflex.cli.export import export
 
     app.command("export", epilog=EXIT_CODES_HELP)(guarded(export))
 
@@ -297,7 +287,7 @@ _register_export_commands()
 
 
 def _register_study_commands() -> None:
-    from neckreflex import cli_studies
+    from neckreflex.cli import studies as cli_studies
 
     cli_studies.register(app)
 

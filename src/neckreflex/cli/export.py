@@ -6,12 +6,10 @@ from pathlib import Path
 
 import typer
 
+from neckreflex.cli.errors import fail as _fail
+from neckreflex.errors import InputError
+
 FORMATS = ("mjcf",)
-
-
-def _fail(msg: str) -> None:
-    typer.echo(f"error: {msg}", err=True)
-    raise typer.Exit(code=2)
 
 
 def export(
@@ -39,7 +37,7 @@ def export(
     try:
         options = PlantOptions.from_dict(load_preset(preset).get("plant", {}))
         p = write_mjcf(out, dt=dt, options=options, preset=preset, activation=activation)
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     what = "activation (the reflex controller's)" if activation == "controller" else "excitation (MuJoCo's muscle dynamics)"
     typer.echo(f"wrote {p} (MJCF: load with mujoco.MjModel.from_xml_path; ctrl = {what} "

@@ -7,22 +7,18 @@ from typing import Optional
 
 import typer
 
-from neckreflex.cli_errors import note, warn
+from neckreflex.cli.errors import fail as _fail
+from neckreflex.cli.errors import note, warn
+from neckreflex.errors import InputError
 
 PRESET_HELP = "Parameter set under every run: reference (the paper's values) or calibrated."
 YES_HELP = ("Run a plan of more than 10,000 runs (points x base scenarios; refused without it). A plan of "
             "more than 20,000,000 runs is refused even with --yes (the plan is streamed, but its run ids are kept).")
 
 
-def _fail(msg: str, code: int = 2) -> None:
-    from neckreflex.cli_errors import fail
-
-    fail(msg, code)  # one line, whatever the message holds
-
-
 def _interrupted(what: str) -> None:
     """One ``error:`` line for an interrupted many-run command, exit 130."""
-    from neckreflex.cli_errors import received_signal
+    from neckreflex.cli.errors import received_signal
 
     _fail(f"interrupted by {received_signal() or 'SIGINT'}; {what}", code=130)
 
@@ -45,7 +41,7 @@ def _out_dir(out: Path, marker, command: str) -> Path:
         p = check_resumable_out_dir(out, marker=marker, command=command)
         check_unlocked(p, command)  # another run writing there now: refused before any progress line
         return p
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
 
 
@@ -75,7 +71,7 @@ def _run_sweep_cli(spec, out: Path, workers: int, scheduler, keep_runs: bool, pl
     if scheduler:  # reached (or refused) before anything is written into --out
         try:
             client = open_client(workers, scheduler)
-        except ValueError as exc:
+        except InputError as exc:
             _fail(f"--scheduler {scheduler}: {exc}")
     else:
         workers = _capped_workers(workers, len(spec.points) * len(spec.bases))
@@ -99,7 +95,7 @@ def _run_sweep_progress(spec, out, workers, scheduler, keep_runs, plots, label, 
         try:
             return run_sweep(spec, out, workers=workers, scheduler=scheduler, keep_runs=keep_runs, plots=plots,
                              client=client, on_row=on_row, on_plan=on_plan)
-        except ValueError as exc:
+        except InputError as exc:
             _fail(str(exc))
         except KeyboardInterrupt:
             _interrupted(f"finished rows are in {out / 'results.csv'}; rerun to resume")
@@ -123,7 +119,7 @@ def sweep(
         _fail("--plots needs --keep-runs (plots are written into the per-run folders)")
     try:
         spec = read_spec(spec_file, preset=preset, max_runs=None if yes else MAX_PLAN_RUNS)
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     _out_dir(out, "sweep.json", "sweep")
     for n in spec.notes:
@@ -163,7 +159,7 @@ def rate(
     if json_out is not None:
         try:
             check_json_file(json_out, force=force)
-        except ValueError as exc:
+        except InputError as exc:
             _fail(str(exc))
     try:
         tr, yr, col = read_curve_csv(reference, column, time_column)
@@ -173,13 +169,13 @@ def rate(
 
             for name, t in (("reference", tr), ("candidate", tc)):
                 if not np.allclose(np.diff(t), t[1] - t[0], rtol=1e-6, atol=1e-12):
-                    raise ValueError(f"--cfc needs a uniformly sampled {name}")
+                    raise InputError(f"--cfc needs a uniformly sampled {name}")
             yr = cfc_filter(yr, 1.0 / (tr[1] - tr[0]), cfc)
             yc = cfc_filter(yc, 1.0 / (tc[1] - tc[0]), cfc)
         sd = read_curve_csv(reference, sd_column, time_column)[1] if sd_column else None
         s = iso18571(tr, yr, tc, yc, start=start, end=end)
         s.update(rmse(tr, yr, tc, yc, sd=sd, start=start, end=end))
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     typer.echo(f"ISO/TS 18571 rating of {candidate} against {reference}, column {col!r}, "
                f"{s['start_s']:g}-{s['end_s']:g} s at 10 kHz ({s['samples']} samples):")
@@ -191,7 +187,7 @@ def rate(
         try:
             write_json_file(json_out, {"reference": str(reference), "candidate": str(candidate), "column": col,
                                        "cfc": cfc, **s}, command="rate", force=force)
-        except ValueError as exc:
+        except InputError as exc:
             _fail(str(exc))
 
 
@@ -213,14 +209,14 @@ def calibrate(
     try:
         spec = read_spec(spec_file)
         check_spec(spec)  # the data and one evaluation's scenarios, before anything is written
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     from neckreflex.studies.calibration import RUN_IDENTITY, check_out_folder
 
     _out_dir(out, RUN_IDENTITY, "calibrate")
     try:
         check_out_folder(out)  # the tool's own marker, listing its files: nothing else is overwritten
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     if workers > 0 and not scheduler:
         workers = _capped_workers(workers, spec.popsize * 2)  # a generation: popsize x 2 conditions
@@ -231,8 +227,8 @@ def calibrate(
 
             try:
                 client = open_client(workers, scheduler)
-            except ValueError as exc:
-                raise ValueError(f"--scheduler {scheduler}: {exc}" if scheduler else str(exc)) from None
+            except InputError as exc:
+                raise InputError(f"--scheduler {scheduler}: {exc}" if scheduler else str(exc)) from None
         with _progress() as prog:
             task = prog.add_task("calibration", total=spec.max_evaluations)
 
@@ -240,7 +236,7 @@ def calibrate(
                 prog.update(task, advance=1, description=f"calibration J={float(rec['objective']):.3g}")
 
             s = run_calibration(spec, out, client=client, on_eval=on_eval)
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     except CalibrationFailed as exc:
         _fail(str(exc), code=1)
@@ -266,7 +262,7 @@ def calibrate(
         try:
             check_installable(s, text)  # never a preset from a failed or non-finite fit
             parse(text, "calibrated")
-        except ValueError as exc:
+        except InputError as exc:
             _fail(str(exc), code=1)
         preset_path("calibrated").write_text(text)
         typer.echo(f"installed as preset 'calibrated': {preset_path('calibrated')}")
@@ -292,10 +288,10 @@ def sensitivity(
     try:
         spec = read_spec(spec_file, preset=preset, max_runs=None if yes else MAX_PLAN_RUNS)
         if spec.method != "morris" or not spec.outputs:
-            raise ValueError(f"sweep spec {spec_file}: needs parameters.method = \"morris\" and [[outputs]]")
+            raise InputError(f"sweep spec {spec_file}: needs parameters.method = \"morris\" and [[outputs]]")
         if docs:
             sens.check_docs(docs)  # before any run, not after all of them
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     _out_dir(out, "sweep.json", "sensitivity")
     s = _run_sweep_cli(spec, out, workers, scheduler, False, False, "morris")
@@ -307,7 +303,7 @@ def sensitivity(
         res = sens.write_outputs(table, spec, out, meta)
         if docs:
             typer.echo(f"updated {sens.update_docs(docs, out, res['markdown'])}")
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     typer.echo(f"{s['rows']} runs; wrote {out / 'sensitivity.md'} and {out / 'figures' / 'sensitivity_morris.png'}")
 
@@ -326,8 +322,10 @@ def validate_cmd(
     from neckreflex.studies.validation import available_presets, run_validation
 
     have = available_presets()
-    if preset is not None and preset not in ("reference", "calibrated"):
-        _fail(f"--preset {preset!r}: allowed reference, calibrated")
+    from neckreflex.presets import NAMES
+
+    if preset is not None and preset not in NAMES:
+        _fail(f"--preset {preset!r}: allowed {', '.join(NAMES)}")
     if preset is not None and preset not in have:
         _fail(f"preset {preset!r} is not installed (run `neckreflex calibrate ... --write-preset`)")
     presets = [preset] if preset else have
@@ -337,28 +335,26 @@ def validate_cmd(
 
         try:
             ds = load_dataset(dataset)
-        except ValueError as exc:
+        except InputError as exc:
             _fail(str(exc))
     if ds is not None and ds.kind == "t1_replay":
-        from neckreflex.experiments.scenario import read_config_toml
+        from neckreflex.experiments.config import read_model_overrides
         from neckreflex.studies.datasets import run_dataset
 
         cfg = {}
         if config is not None:
             try:
-                scn_over, ctl = read_config_toml(config)
-            except ValueError as exc:
+                ctl, plant = read_model_overrides(
+                    config, why_no_scenario="a [scenario] table has no meaning for a dataset replay (the dataset sets it)")
+            except InputError as exc:
                 _fail(str(exc))
-            plant = scn_over.pop("plant", {})
-            if scn_over:
-                _fail(f"config file {config}: a [scenario] table has no meaning for a dataset replay (the dataset sets it)")
             cfg = {"controller": ctl, "plant": plant}
         if preset is None and "calibrated" not in have:
             typer.echo("note: no calibrated preset installed; replaying with reference only", err=True)
         try:
             s = run_dataset(dataset, out, presets=presets, config=cfg, each_subject=each_subject, dt_s=dt, force=force,
                             notify=note)
-        except ValueError as exc:
+        except InputError as exc:
             _fail(str(exc))
         for w in s["warnings"]:
             warn(w)
@@ -382,7 +378,7 @@ def validate_cmd(
     data_name = volunteers.TRAINING if ds is None else head_drop_data_name(ds)
     try:
         s = run_validation(out, presets, dt_s=dt, force=force, data_name=data_name, notify=note)
-    except ValueError as exc:
+    except InputError as exc:
         _fail(str(exc))
     for p in presets:
         zs = ", ".join(f"{m} {a['abs_z']:.2f}" for m, a in s["agreement"][p].items())
@@ -393,8 +389,8 @@ def validate_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    """Add the study commands to the main app (called from cli.py)."""
-    from neckreflex.cli_errors import EXIT_CODES_HELP, guarded
+    """Add the study commands to the main app (called from neckreflex.cli)."""
+    from neckreflex.cli.errors import EXIT_CODES_HELP, guarded
 
     # guarded: SIGINT/SIGTERM/SIGHUP as an interrupt (rc 130, one line), any error one line
     for name, func in (("sweep", sweep), ("rate", rate), ("calibrate", calibrate),
