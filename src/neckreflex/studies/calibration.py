@@ -272,8 +272,7 @@ def check_spec(spec: CalibrationSpec) -> dict:
     volunteer data, and the protocol scenario of every condition at the start values (dt_s,
     controller and plant values, tuning table). Raises ``ValueError`` naming the spec; returns
     the data."""
-    from neckreflex.experiments.runner import validate
-    from neckreflex.experiments.scenario import Scenario
+    from neckreflex.experiments.config import resolve_run
 
     try:
         data = volunteers.load(spec.data)
