@@ -68,6 +68,7 @@ import numpy as np
 from neckreflex.model.builder import build_model
 from neckreflex.model.hill import HillBank, HillParams, f_length, f_passive, f_velocity, hill_force
 from neckreflex.model.passive import PassiveParams
+from neckreflex.errors import InputError
 
 #: First line of every file this module writes (used to refuse overwriting foreign files).
 MARKER = "written by neckreflex export"
@@ -371,11 +372,11 @@ def export_spec(dt: float = 5e-4, hill: HillParams | None = None, gravity=(0.0, 
     from the custom numerics ``NUMERIC_HILL_*`` (only with ``activation="controller"``).
     """
     if activation not in ACTIVATIONS:
-        raise ValueError(f"activation {activation!r}: must be one of {', '.join(ACTIVATIONS)}")
+        raise InputError(f"activation {activation!r}: must be one of {', '.join(ACTIVATIONS)}")
     if muscles not in MUSCLES:
-        raise ValueError(f"muscles {muscles!r}: must be one of {', '.join(MUSCLES)}")
+        raise InputError(f"muscles {muscles!r}: must be one of {', '.join(MUSCLES)}")
     if muscles == "host" and activation != "controller":
-        raise ValueError("muscles 'host' takes the controller's activation (activation='controller')")
+        raise InputError("muscles 'host' takes the controller's activation (activation='controller')")
     from neckreflex.control import ControllerConfig
     from neckreflex.model.plant import PlantOptions
     from neckreflex.presets import load as load_preset
@@ -532,19 +533,19 @@ def write_mjcf(path, *, dt: float = 5e-4, overwrite: bool = True, options=None,
     tone (keyframe ``upright``) the file carries."""
     path = Path(path)
     if path.suffix.lower() != ".xml":
-        raise ValueError(f"{path}: the MJCF file name must end in .xml")
+        raise InputError(f"{path}: the MJCF file name must end in .xml")
     if path.is_symlink():  # never written through, never replaced by a file: as --out and --json
-        raise ValueError(f"{path}: is a symbolic link; give the real file's path")
+        raise InputError(f"{path}: is a symbolic link; give the real file's path")
     if path.exists():
         if path.is_dir():
-            raise ValueError(f"{path} is a folder")
+            raise InputError(f"{path} is a folder")
         if not path.is_file():  # a FIFO would block the marker check forever, a device is no file
-            raise ValueError(f"{path}: exists and is not a regular file (a FIFO, device or socket); give a file name")
+            raise InputError(f"{path}: exists and is not a regular file (a FIFO, device or socket); give a file name")
         if not written_by_us(path):
-            raise ValueError(f"{path} exists and was not written by neckreflex export; "
+            raise InputError(f"{path} exists and was not written by neckreflex export; "
                              f"refusing to overwrite it (choose another name or remove it)")
         if not overwrite:
-            raise ValueError(f"{path} exists")
+            raise InputError(f"{path} exists")
     text = mjcf_text(dt, options=options, preset=preset, activation=activation, muscles=muscles)  # options: PlantOptions (default: the preset's)
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_atomically(path, text)
@@ -586,7 +587,7 @@ def element_parts(model) -> tuple[list[str], np.ndarray]:
         nm = model.actuator(a).name.split("#")[0]
         key = next((n for n in (nm, *(nm[k:] for k in range(len(nm)))) if n in pos), None)
         if key is None:
-            raise ValueError(f"actuator {model.actuator(a).name!r} is not a neck muscle element")
+            raise InputError(f"actuator {model.actuator(a).name!r} is not a neck muscle element")
         idx.append(pos[key])
     return list(names), np.array(idx, dtype=int)
 
@@ -626,27 +627,27 @@ class HostMuscles:
 
     def __init__(self, model, actuator_ids=None, prefix: str = "", *, implicit: str = "slope"):
         if implicit not in IMPLICIT:
-            raise ValueError(f"implicit {implicit!r}: must be one of {', '.join(IMPLICIT)}")
+            raise InputError(f"implicit {implicit!r}: must be one of {', '.join(IMPLICIT)}")
         vals = [_numeric(model, prefix + n) for n in (NUMERIC_HILL_LREF, NUMERIC_HILL_FMAX, NUMERIC_HILL_PARAMS)]
         if any(v is None for v in vals):
-            raise ValueError(f"prefix {prefix!r}: the model carries no Hill numerics (not an export --muscles host)")
+            raise InputError(f"prefix {prefix!r}: the model carries no Hill numerics (not an export --muscles host)")
         l_file, f_max, (v_max, damping) = vals
         ids = np.arange(model.nu) if actuator_ids is None else np.asarray(actuator_ids, dtype=int)
         if ids.size != l_file.size:
-            raise ValueError(f"{ids.size} neck actuators but Hill numerics for {l_file.size} elements")
+            raise InputError(f"{ids.size} neck actuators but Hill numerics for {l_file.size} elements")
         self.model, self.implicit, self.actuator_ids = model, implicit, ids
         self.tendon_ids = model.actuator_trnid[ids, 0].copy()
         # L_ref as the package defines it, the element length at the neutral posture (the upright
         # keyframe), to full precision; the file's copy (6 digits) only checks it
         k = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, prefix + KEY_UPRIGHT)
         if k < 0:
-            raise ValueError(f"the model has no keyframe {prefix + KEY_UPRIGHT!r} (the neutral posture)")
+            raise InputError(f"the model has no keyframe {prefix + KEY_UPRIGHT!r} (the neutral posture)")
         scratch = mujoco.MjData(model)
         scratch.qpos[:] = model.key_qpos[k]
         mujoco.mj_fwdPosition(model, scratch)
         l_ref = scratch.ten_length[self.tendon_ids].copy()
         if np.max(np.abs(l_ref / l_file - 1.0)) > 1e-5:
-            raise ValueError("the neutral keyframe's tendon lengths differ from the exported L_ref (an edited file?)")
+            raise InputError("the neutral keyframe's tendon lengths differ from the exported L_ref (an edited file?)")
         #: (n,) L_ref of each element, m (neutral keyframe)
         self.l_ref = l_ref
         self.bank = HillBank(l_ref, f_max, HillParams(v_max=float(v_max), damping=float(damping)))
