@@ -296,6 +296,36 @@ def test_warning_record_layout_is_checked():
 
 
 @needs_numba
+def test_compiled_frame_wrench_on_the_frame_forces_arrays_equals_apply_as_the_state_moves():
+    """kernels.frame_wrench_row reads FrameForces.arrays (views of the plant's MjData, made
+    once): it writes what FrameForces.apply writes, to round-off, and still does after the
+    state has moved (the views follow MuJoCo's buffers)."""
+    import mujoco
+
+    p = Plant()
+    p.set_frame_motion(np.array([0.5, -3.0, 1.0]), np.array([10.0, 40.0, -5.0]))
+    ff = p.frame_forces
+    fa = ff.arrays
+    w, al = np.array([0.4, 2.5, -1.0]), np.array([-20.0, 30.0, 8.0])
+    rng = np.random.default_rng(1)
+    before = None
+    for _ in range(2):
+        p.data.qvel[:] = rng.normal(0.0, 2.0, p.model.nv)
+        p.data.qpos[:] += rng.normal(0.0, 0.02, p.model.nq)
+        mujoco.mj_step1(p.model, p.data)
+        p.data.xfrc_applied[:] = 0.0
+        ff.apply(w, al)
+        ref = p.data.xfrc_applied.copy()
+        p.data.xfrc_applied[:] = 0.0
+        kernels.frame_wrench_row(fa, w, al)
+        got = p.data.xfrc_applied
+        assert np.any(ref[ff.bodies] != 0.0) and not np.any(ref[np.setdiff1d(np.arange(len(ref)), ff.bodies)])
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+        assert before is None or not np.allclose(ref, before)  # the state moved, and so did the wrench
+        before = ref.copy()
+
+
+@needs_numba
 def test_compiled_implicit_solve_equals_the_plant_step_to_round_off():
     import mujoco
 

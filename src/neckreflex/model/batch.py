@@ -92,6 +92,16 @@ class _Row:
         self.gravity = view.model.opt.gravity
 
 
+#: a row's constants and state from its plant's :class:`~neckreflex.model.plant.BatchView`, by
+#: name: (the batch's named tuple, its field, the view's field)
+_FROM_VIEW = (("_hill", "fmax", "hill_fmax"), ("_hill", "inv_lref", "hill_inv_lref"),
+              ("_hill", "inv_scale", "hill_inv_scale"), ("_hill", "slope_scale", "hill_slope_scale"),
+              ("_hill", "damping", "hill_damping"), ("_pas", "k", "passive_k"), ("_pas", "q_rest", "passive_q_rest"),
+              ("_pas", "on", "passive_onset"), ("_pas", "inv_th", "passive_inv_theta"), ("_pas", "amp", "passive_amp"),
+              ("_pas", "on_min", "passive_onset_min"), ("_pas", "c_phys", "joint_damping"),
+              ("_pas", "was_linear", "passive_linear"), ("_pas", "dmdq", "passive_dmdq"))
+
+
 def _key(view) -> tuple:
     return (view.dt, view.model.nv, view.model.ntendon, view.n_parts, tuple(view.elem_part.tolist()),
             view.site_head, view.site_t1)
@@ -181,7 +191,7 @@ class PlantBatch:
         #: step sets the next before its final mj_step1 (see the module doc)
         self._g_table: list = [None] * B
         self._g_next = [0] * B
-        #: per row whose T1 turns: (FrameForces, omega, alpha (n, 3) each, world frame) and the index of
+        #: per row whose T1 turns: (FrameForces.arrays, omega, alpha (n, 3) each, world frame) and the index of
         #: the next; each step's final mj_step1 is followed by that step's inertial wrenches
         self._f_table: list = [None] * B
         self._f_next = [0] * B
@@ -202,22 +212,9 @@ class PlantBatch:
         check_warning_layout(warn)
         row = _Row(plant, view)
         self._rows[i] = row
-        h, p = self._hill, self._pas
-        h.fmax[i] = view.hill_fmax
-        h.inv_lref[i] = view.hill_inv_lref
-        h.inv_scale[i] = view.hill_inv_scale
-        h.slope_scale[i] = view.hill_slope_scale
-        h.damping[i] = view.hill_damping
-        p.k[i] = view.passive_k
-        p.q_rest[i] = view.passive_q_rest
-        p.on[i] = view.passive_onset
-        p.inv_th[i] = view.passive_inv_theta
-        p.amp[i] = view.passive_amp
-        p.on_min[i] = view.passive_onset_min
-        p.c_phys[i] = view.joint_damping
-        p.ddamp[i] = view.model.dof_damping
-        p.was_linear[i] = view.passive_linear
-        p.dmdq[i] = view.passive_dmdq
+        for consts, field, name in _FROM_VIEW:
+            getattr(getattr(self, consts), field)[i] = getattr(view, name)
+        self._pas.ddamp[i] = view.model.dof_damping
         self.activations[i] = view.activations
         self._g_table[i] = None
         self._f_table[i] = None
@@ -272,18 +269,17 @@ class PlantBatch:
         al = np.asarray(alpha, dtype=float) @ W_T
         plant = row.plant
         plant.set_frame_motion(np.asarray(omega, dtype=float)[0], np.asarray(alpha, dtype=float)[0])
-        self._f_table[i] = (plant.frame_forces, np.ascontiguousarray(w), np.ascontiguousarray(al))
+        self._f_table[i] = (plant.frame_forces.arrays, np.ascontiguousarray(w), np.ascontiguousarray(al))
         self._f_next[i] = 0
         self._frame_step(i)
         self._n_frames = sum(f is not None for f in self._f_table)
         self._own[i] = False
 
     def _frame_step(self, i: int) -> None:
-        ff, w, al = self._f_table[i]
+        fa, w, al = self._f_table[i]
         k = self._f_next[i]
         if k < w.shape[0]:  # the compiled FrameForces.apply
-            _k.frame_wrench_row(ff.bodies, ff.mass, ff.inertia, ff._ximat, ff._xipos, ff._cvel,
-                                ff._com[ff.root], ff.origin, w[k], al[k], ff._xfrc)
+            _k.frame_wrench_row(fa, w[k], al[k])
         self._f_next[i] = k + 1
 
     def any_error(self) -> bool:
@@ -292,6 +288,18 @@ class PlantBatch:
 
     def plant(self, i: int):
         return self._rows[i].plant
+
+    def attached(self, i: int) -> bool:
+        """Whether row i steps a plant (between :meth:`attach` and :meth:`release`)."""
+        return self._rows[i] is not None
+
+    @property
+    def sensors(self):
+        """What every attached row sensed after its last step or attach (``kernels.Sensors``:
+        the arrays are the batch's own, updated in place by each step; read them, do not write
+        them): ``S`` (B, 2, 3) the head CG and T1 sites, world; ``Q`` (B, nv) qpos; ``XM``,
+        ``XA`` the recorded bodies' frames; ``L_parts``, ``V_parts``, ``H`` as above."""
+        return self._sensors
 
     # -- stepping --------------------------------------------------------------------------------
     def _sense(self, rows) -> None:

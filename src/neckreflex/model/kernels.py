@@ -33,8 +33,9 @@ with no writable cache folder, or an unreadable cache entry, they are compiled i
 ``note:`` line (``neckreflex._numba``).
 
 The batch kernels take their many arrays as named tuples (:class:`HillConsts`,
-:class:`PassiveRows`, :class:`Sparsity`, :class:`Groups`, :class:`SolveWork`, :class:`Sensors`),
-filled by name in ``model/batch.py``: no two lines in two files must agree on an order.
+:class:`PassiveRows`, :class:`Sparsity`, :class:`Groups`, :class:`SolveWork`, :class:`Sensors`,
+:class:`Recording`, :class:`Outputs`, ``rotating.FrameArrays``), filled by name in
+``model/batch.py`` and ``sim/batch.py``: no two lines in two files must agree on an order.
 """
 
 from __future__ import annotations
@@ -530,17 +531,53 @@ def _solve_row(r, adr, jsp, b, dt, ddamp, A, J, Jb, msp, constrained):
                     _f64(adr[r, ADDR_QFRC_SMOOTH], nv), qc, _f64(adr[r, ADDR_QACC], nv), Mr, J, Jb)
 
 
-REC_HEAD, REC_X, REC_ANCHOR, REC_THETA, REC_ALPHA, REC_UK, REC_A, REC_Q = range(8)
+#: the recorded quantities of a run, in the order of the address columns of
+#: :attr:`Recording.addr` (``REC_<NAME>``: the column of each; sim/batch.py fills them by name)
+REC_FIELDS = ("head", "x", "anchor", "theta", "alpha", "uK", "a", "q")
+REC_HEAD, REC_X, REC_ANCHOR, REC_THETA, REC_ALPHA, REC_UK, REC_A, REC_Q = range(len(REC_FIELDS))
 
 
-def _record_rows(rows, k, stride, rec, S, t1, W, XM, XA, Q, theta, alpha, uK, A, head0, lim, status):
+class Recording(NamedTuple):
+    """What :func:`record_rows` reads and updates (B rows): each run's recording state, and the
+    plants' sensors it samples (the arrays of ``PlantBatch.sensors``, :class:`Sensors`, by name;
+    one tuple, so that a step's call unpacks the few arrays it reads)."""
+
+    k: np.ndarray  # (B,) int64: each row's last step k (record_rows advances it)
+    stride: np.ndarray  # (B,) int64: the run's record stride, steps per sample
+    addr: np.ndarray  # (B, len(REC_FIELDS)) int64: the addresses of the run's record arrays (REC_*)
+    head0: np.ndarray  # (B, 3) the head CG at onset, J211
+    lim: np.ndarray  # (B,) the head displacement limit, m
+    status: np.ndarray  # (B,) int8, out: 1 where a sample may fail the reference's checks
+    t1: np.ndarray  # (3,) the T1 origin, world frame
+    S: np.ndarray  # Sensors.S (B, 2, 3): the head CG and T1 sites, world
+    W: np.ndarray  # Sensors.W: WORLD_TO_J211
+    XM: np.ndarray  # Sensors.XM (B, k, 9) the recorded bodies' rotation matrices
+    XA: np.ndarray  # Sensors.XA (B, j, 3) their joint anchors
+    Q: np.ndarray  # Sensors.Q (B, nv) qpos
+
+
+class Outputs(NamedTuple):
+    """The controllers' recorded outputs of the step (B rows): θ, α, u_K (B,) and the
+    activations (B, n_parts)."""
+
+    theta: np.ndarray
+    alpha: np.ndarray
+    uK: np.ndarray
+    a: np.ndarray
+
+
+def _record_rows(rows, rec, out):
     """One step of the rows' recording (the reference loop's samples, written straight into
-    each run's own arrays: ``rec[r, REC_*]`` their addresses): k[r] += 1; where k is a multiple of
+    each run's own arrays at ``rec.addr[r, REC_*]``): rec.k[r] += 1; where k is a multiple of
     the run's stride, sample k // stride gets the head CG (J211: W·(x − t1), W a signed
     permutation, so exact), the bodies' raw frames, θ, α, u_K, the activations and qpos. The
-    reference's checks of a sample (finite head, displacement within ``lim``, finite activations)
-    are screened here: status[r] = 1 where a sample may fail them (the caller decides exactly);
-    returns how many rows were flagged."""
+    reference's checks of a sample (finite head, displacement within ``rec.lim``, finite
+    activations) are screened here: rec.status[r] = 1 where a sample may fail them (the caller
+    decides exactly); returns how many rows were flagged. ``rec``: :class:`Recording` (with the
+    plants' sensors after the step), ``out``: :class:`Outputs`."""
+    k, stride, addr, head0, lim, status, t1 = rec.k, rec.stride, rec.addr, rec.head0, rec.lim, rec.status, rec.t1
+    S, W, XM, XA, Q = rec.S, rec.W, rec.XM, rec.XA, rec.Q
+    theta, alpha, uK, A = out.theta, out.alpha, out.uK, out.a
     nb, nj, nv, n = XM.shape[1], XA.shape[1], Q.shape[1], A.shape[1]
     flagged = 0
     for r in rows:
@@ -550,7 +587,7 @@ def _record_rows(rows, k, stride, rec, S, t1, W, XM, XA, Q, theta, alpha, uK, A,
         if kk % s != 0:
             continue
         i = kk // s
-        h = _f64(rec[r, REC_HEAD] + 24 * i, 3)
+        h = _f64(addr[r, REC_HEAD] + 24 * i, 3)
         hs = 0.0
         dd = 0.0
         for a in range(3):
@@ -560,23 +597,23 @@ def _record_rows(rows, k, stride, rec, S, t1, W, XM, XA, Q, theta, alpha, uK, A,
             h[a] = x
             hs += x
             dd += (x - head0[r, a]) * (x - head0[r, a])
-        xm = _f64(rec[r, REC_X] + 8 * nb * 9 * i, nb * 9)
+        xm = _f64(addr[r, REC_X] + 8 * nb * 9 * i, nb * 9)
         for p in range(nb):
             for c in range(9):
                 xm[p * 9 + c] = XM[r, p, c]
-        xa = _f64(rec[r, REC_ANCHOR] + 8 * nj * 3 * i, nj * 3)
+        xa = _f64(addr[r, REC_ANCHOR] + 8 * nj * 3 * i, nj * 3)
         for p in range(nj):
             for c in range(3):
                 xa[p * 3 + c] = XA[r, p, c]
-        _f64(rec[r, REC_THETA] + 8 * i, 1)[0] = theta[r]
-        _f64(rec[r, REC_ALPHA] + 8 * i, 1)[0] = alpha[r]
-        _f64(rec[r, REC_UK] + 8 * i, 1)[0] = uK[r]
-        ar = _f64(rec[r, REC_A] + 8 * n * i, n)
+        _f64(addr[r, REC_THETA] + 8 * i, 1)[0] = theta[r]
+        _f64(addr[r, REC_ALPHA] + 8 * i, 1)[0] = alpha[r]
+        _f64(addr[r, REC_UK] + 8 * i, 1)[0] = uK[r]
+        ar = _f64(addr[r, REC_A] + 8 * n * i, n)
         asum = 0.0
         for j in range(n):
             ar[j] = A[r, j]
             asum += A[r, j]
-        qr = _f64(rec[r, REC_Q] + 8 * nv * i, nv)
+        qr = _f64(addr[r, REC_Q] + 8 * nv * i, nv)
         for j in range(nv):
             qr[j] = Q[r, j]
         lr = lim[r] * (1.0 - 1e-9)
@@ -649,10 +686,14 @@ def _sense_rows(rows, adr, sn):
     return failed
 
 
-def _frame_wrench_row(bodies, mass, inertia, ximat, xipos, cvel, com_root, origin, w, al, xfrc):
+def _frame_wrench_row(fa, w, al):
     """``rotating.FrameForces.apply``: the rotating frame's inertial wrench of each body in
-    ``bodies`` into ``xfrc`` (nbody, 6), element by element (the formula of
-    ``rotating.frame_wrench``; it sums in another order, so it agrees to round-off)."""
+    ``fa.bodies`` into ``fa.xfrc`` (nbody, 6), element by element (the formula of
+    ``rotating.frame_wrench``; it sums in another order, so it agrees to round-off). ``fa``:
+    ``rotating.FrameArrays`` (``FrameForces.arrays``), ``w``, ``al`` (3,) T1's angular velocity
+    and acceleration, world frame."""
+    bodies, mass, inertia, ximat, xipos, cvel = fa.bodies, fa.mass, fa.inertia, fa.ximat, fa.xipos, fa.cvel
+    com_root, origin, xfrc = fa.com_root, fa.origin, fa.xfrc
     w0, w1, w2 = w[0], w[1], w[2]
     a0, a1, a2 = al[0], al[1], al[2]
     for j in range(bodies.shape[0]):
@@ -752,4 +793,4 @@ if _numba is not None:  # pragma: no branch
 __all__ = ["available", "hill_rows", "passive_rows", "implicit_solve", "implicit_solve_grouped", "tendon_groups",
            "forces_rows", "solve_row", "solve_row_grouped", "sense_rows", "record_rows",
            "frame_wrench_row", "HillConsts", "PassiveRows", "Sparsity", "Groups", "SolveWork", "Sensors",
-           "ADDR_FIELDS", "N_ADDR", "WARNING_STRIDE"]
+           "Recording", "Outputs", "ADDR_FIELDS", "N_ADDR", "REC_FIELDS", "WARNING_STRIDE"]

@@ -22,6 +22,8 @@ against a torso that MuJoCo really turns (a base on a heavy ball joint)."""
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 
@@ -60,12 +62,29 @@ def frame_wrench(mass, inertia, ximat, xipos, cvel, com_root, origin, omega, alp
     return out
 
 
+class FrameArrays(NamedTuple):
+    """What :meth:`FrameForces.apply` reads and writes, as views of one MuJoCo model/data pair
+    (made once: MuJoCo never moves its buffers): the compiled twin
+    (``kernels.frame_wrench_row``) takes it. Bodies are MuJoCo body ids."""
+
+    bodies: np.ndarray  # (k,) the bodies with mass
+    mass: np.ndarray  # (k,)
+    inertia: np.ndarray  # (k, 3) principal moments
+    ximat: np.ndarray  # (nbody, 9) MjData.ximat
+    xipos: np.ndarray  # (nbody, 3) MjData.xipos
+    cvel: np.ndarray  # (nbody, 6) MjData.cvel
+    com_root: np.ndarray  # (3,) MjData.subtree_com of the bodies' root
+    origin: np.ndarray  # (3,) the T1 origin, world
+    xfrc: np.ndarray  # (nbody, 6) MjData.xfrc_applied (written)
+
+
 class FrameForces:
     """Applies :func:`frame_wrench` to one MuJoCo model/data pair's moving bodies (views made once).
 
     ``apply(omega, alpha)`` (world frame, rad/s and rad/s²) writes ``xfrc_applied`` of every body
     with mass from the current kinematics and velocities (after ``mj_step1``); ``clear()`` zeroes
-    it. The torso (massless here, fixed) and the world get nothing."""
+    it. The torso (massless here, fixed) and the world get nothing. :attr:`arrays`: what it
+    reads and writes (:class:`FrameArrays`)."""
 
     def __init__(self, model, data, origin_world):
         self.m, self.d = model, data
@@ -81,6 +100,10 @@ class FrameForces:
         self._xipos, self._ximat, self._cvel = data.xipos, data.ximat, data.cvel
         self._com = data.subtree_com
         self._xfrc = data.xfrc_applied
+        #: the arrays apply reads and writes (:class:`FrameArrays`), for the compiled twin
+        self.arrays = FrameArrays(bodies=self.bodies, mass=self.mass, inertia=self.inertia, ximat=self._ximat,
+                                  xipos=self._xipos, cvel=self._cvel, com_root=self._com[self.root],
+                                  origin=self.origin, xfrc=self._xfrc)
 
     def wrench(self, omega, alpha) -> np.ndarray:
         b = self.bodies
@@ -94,4 +117,4 @@ class FrameForces:
         self._xfrc[:] = 0.0
 
 
-__all__ = ["frame_wrench", "FrameForces"]
+__all__ = ["frame_wrench", "FrameForces", "FrameArrays"]

@@ -130,8 +130,7 @@ class _Run:
     fingerprint: str | None = None
     support_restored: bool = False
     g0: int = -1  # the batch step at which this run's loading onset (k = 0) happened
-    r: int = 0  # records written
-    k_flushed: int = 0  # steps k <= this are in the record arrays
+    r: int = 0  # samples in the record arrays that the run's result takes
     head0: np.ndarray | None = None
     wall: float = 0.0
     rec: dict = field(default_factory=dict)
@@ -155,19 +154,15 @@ def _field_table(loading, tl: Timeline):
     return np.asarray(loading.field_table(tl.n_steps, tl.dt), dtype=float).reshape(tl.field_rows, 3), None
 
 
-#: batch steps a record ring holds before it is copied into the runs' own arrays
-RING = 32
-
-
 class _Engine:
     """One group of runs (one controller structure and dt) through B slots.
 
     Timeline per slot, as in :func:`simulate`: join (reset, tone, support phase or its cached
     end state), onset (k = 0: controller reset, first sample), then one batch step per k until
-    k = n_steps. Every batch step writes every slot's recorded quantities into a ring of
-    :data:`RING` steps; each run takes its samples (k a multiple of its stride) from the ring
-    every RING steps and when it ends, and checks them as the reference loop checks each
-    sample (finite head, head displacement, finite activations)."""
+    k = n_steps. Every batch step writes each main slot's sample (k a multiple of its stride)
+    straight into its run's own arrays (``kernels.record_rows``) and screens it; a sample that
+    may fail the reference loop's checks (finite head, head displacement, finite activations)
+    is checked exactly as there (:meth:`_check_samples`)."""
 
     def __init__(self, jobs: list[tuple[int, Job]], batch_size: int, kernels: str, pool: PlantPool,
                  support_cache: dict):
@@ -188,34 +183,22 @@ class _Engine:
         self.bc = BatchReflexController(first.controller, B)
         self.slots: list[_Run | None] = [None] * B
         self._W = WORLD_TO_J211
-        self._t1 = template.info.t1_world
         self.g = 0  # batch steps taken
         self.events: dict[int, list] = {}  # batch step -> [(kind, slot)]
         self.support: set[int] = set()
         self.main = np.zeros(B, dtype=bool)
-        self._main_col = self.main[:, None]
-        n = pb.n_parts
         # recording: the compiled kernels write each sample into its run's arrays at once
-        self.direct = True
-        if self.direct:
-            from neckreflex.model import kernels as _k
+        from neckreflex.model import kernels as _k
 
-            self._k = _k
-            self._kk = np.zeros(B, dtype=np.int64)  # each main row's k
-            self._stride = np.ones(B, dtype=np.int64)
-            self._rec_addr = np.zeros((B, 8), dtype=np.int64)
-            self._head0 = np.zeros((B, 3))
-            self._lim = np.zeros(B)
-            self._rstat = np.zeros(B, dtype=np.int8)
-            self._W_c = np.ascontiguousarray(self._W, dtype=float)
-            self._t1_c = np.ascontiguousarray(self._t1, dtype=float)
-        self._main_key, self._main_ra = None, None
+        self._k = _k
+        sn = pb.sensors  # the plants' sensors the recording samples, by name
+        self._rec = _k.Recording(k=np.zeros(B, dtype=np.int64), stride=np.ones(B, dtype=np.int64),
+                                 addr=np.zeros((B, len(_k.REC_FIELDS)), dtype=np.int64), head0=np.zeros((B, 3)),
+                                 lim=np.zeros(B), status=np.zeros(B, dtype=np.int8),
+                                 t1=np.ascontiguousarray(template.info.t1_world, dtype=float),
+                                 S=sn.S, W=sn.W, XM=sn.XM, XA=sn.XA, Q=sn.Q)
         self._wall = [0.0] * B  # each slot's share of the batch steps since its run started
         self._changed = True
-        self.ring = {"head": np.zeros((RING, B, 3)), "x": np.zeros((RING, B) + pb.XM.shape[1:]),
-                     "anchor": np.zeros((RING, B) + pb.XA.shape[1:]), "theta": np.zeros((RING, B)),
-                     "alpha": np.zeros((RING, B)), "uK": np.zeros((RING, B)), "a": np.zeros((RING, B, n)),
-                     "q": np.zeros((RING, B, pb.nv))}
 
     def _at(self, step: int, kind: str, i: int) -> None:
         self.events.setdefault(step, []).append((kind, i, self.slots[i]))
@@ -291,7 +274,6 @@ class _Engine:
         rec["a"][0] = a
         rec["q"][0] = plant.joint_coordinates().ravel()
         run.r = 1
-        run.k_flushed = 0
         self._check_samples(run, 0, 1)
         if run.job.progress is not None:
             run.job.progress(0.0)
@@ -307,15 +289,13 @@ class _Engine:
             self.pb.set_frame_table(i, *run.frame)
         run.g0 = self.g
         self.main[i] = True
-        if self.direct:
-            k = self._k
-            self._kk[i] = 0
-            self._stride[i] = tl.stride
-            for slot, name in ((k.REC_HEAD, "head"), (k.REC_X, "x"), (k.REC_ANCHOR, "anchor"), (k.REC_THETA, "theta"),
-                               (k.REC_ALPHA, "alpha"), (k.REC_UK, "uK"), (k.REC_A, "a"), (k.REC_Q, "q")):
-                self._rec_addr[i, slot] = rec[name].ctypes.data
-            self._head0[i] = run.head0
-            self._lim[i] = run.job.max_head_displacement_m
+        rr = self._rec
+        rr.k[i] = 0
+        rr.stride[i] = tl.stride
+        for slot, name in enumerate(self._k.REC_FIELDS):
+            rr.addr[i, slot] = rec[name].ctypes.data
+        rr.head0[i] = run.head0
+        rr.lim[i] = run.job.max_head_displacement_m
         if tl.arm_step is not None:
             self._at(self.g + tl.arm_step, "arm", i)
         self._at(self.g + tl.n_steps, "finish", i)
@@ -343,29 +323,6 @@ class _Engine:
                     f"{d * 1e3:.0f} mm exceeds {lim * 1e3:.0f} mm")
             if not math.isfinite(np.sum(rec["a"][r])):
                 raise SimulationDiverged(f"simulation diverged at t = {t * 1e3:.1f} ms: activations is not finite")
-
-    def _flush(self, i: int, run: _Run, k_now: int) -> None:
-        """Copy run i's samples with k_flushed < k <= k_now from the ring (and check them)."""
-        if self.direct:  # written (and screened) at every step already
-            run.r = run.tl.samples_through(k_now)
-            run.k_flushed = k_now
-            return
-        ks = run.tl.sample_steps(after=run.k_flushed, through=k_now)  # the samples not yet taken
-        if not ks.size:
-            run.k_flushed = k_now
-            return
-        slots = (run.g0 + ks - 1) % RING  # sample k was written at batch step g0 + k (ring index g - 1)
-        r0, r1 = run.r, run.r + ks.size
-        ring, rec = self.ring, run.rec
-        for name in ("x", "anchor", "theta", "alpha", "uK", "a", "q"):
-            rec[name][r0:r1] = ring[name][slots, i]
-        hw = ring["head"][slots, i]
-        rec["head"][r0:r1] = (hw - self._t1) @ self._W.T  # Plant.head_cg; signed permutation: exact
-        run.r, run.k_flushed = r1, k_now
-        self._check_samples(run, r0, r1)
-        if run.job.progress is not None:
-            for k in ks.tolist():
-                run.job.progress(run.tl.time(k))
 
     def _finish(self, i: int, run: _Run, attached: bool):
         w0 = _time.perf_counter()
@@ -406,7 +363,7 @@ class _Engine:
     # -- the lock-step loop ----------------------------------------------------------------------
     def run(self) -> Iterator[tuple[int, object]]:
         pb, bc, slots = self.pb, self.bc, self.slots
-        direct = self.direct
+        rec, record_rows, Outputs = self._rec, self._k.record_rows, self._k.Outputs
         active: list[int] = []
         active_ra = main_ra = np.zeros(0, dtype=np.int64)
         self._changed = True
@@ -449,22 +406,19 @@ class _Engine:
                         bc.arm_row(i, run.ctl)
             if self._changed:  # a run failed just now
                 main_ra = np.flatnonzero(self.main).astype(np.int64)
-            if direct:
-                if main_ra.size:
-                    # the main rows' controllers, their activations straight into the plants' input
-                    A = bc.step(pb.H, pb.L_parts, pb.V_parts, rows=main_ra, out=pb.activations)
-                    if self._k.record_rows(main_ra, self._kk, self._stride, self._rec_addr, pb._S, self._t1_c,
-                                           self._W_c, pb.XM, pb.XA, pb._Q, bc.theta_rad, bc.alpha_deg, bc.u_K, A,
-                                           self._head0, self._lim, self._rstat):
-                        for i in np.flatnonzero(self._rstat).tolist():  # may fail the checks: decide exactly
-                            self._rstat[i] = 0
-                            run = slots[i]
-                            r = (g - run.g0) // run.stride
-                            try:
-                                self._check_samples(run, r, r + 1)
-                            except SimulationDiverged as exc:
-                                self._drop(i, run, attached=True)
-                                done.append((run.index, exc))
+            if main_ra.size:
+                # the main rows' controllers, their activations straight into the plants' input
+                A = bc.step(pb.H, pb.L_parts, pb.V_parts, rows=main_ra, out=pb.activations)
+                if record_rows(main_ra, rec, Outputs(bc.theta_rad, bc.alpha_deg, bc.u_K, A)):
+                    for i in np.flatnonzero(rec.status).tolist():  # may fail the checks: decide exactly
+                        rec.status[i] = 0
+                        run = slots[i]
+                        r = (g - run.g0) // run.stride
+                        try:
+                            self._check_samples(run, r, r + 1)
+                        except SimulationDiverged as exc:
+                            self._drop(i, run, attached=True)
+                            done.append((run.index, exc))
             share = (_time.perf_counter() - w0) / len(active)
             wall = self._wall
             for i in active:
@@ -479,12 +433,12 @@ class _Engine:
                             out = self._onset(i, run, attached=True)
                             if out is not None:
                                 done.append((run.index, out))
-                        else:  # finish
-                            self._flush(i, run, run.n_steps)
+                        else:  # finish: every sample is in the run's arrays (and was checked)
+                            run.r = run.tl.samples_through(run.n_steps)
                             done.append((run.index, self._finish(i, run, attached=True)))
                     except Exception as exc:  # noqa: BLE001 - this run's failure
                         if slots[i] is run:
-                            self._drop(i, run, attached=pb._rows[i] is not None)
+                            self._drop(i, run, attached=pb.attached(i))
                         done.append((run.index, exc))
             if done:
                 self._changed = True
@@ -496,13 +450,9 @@ class _Engine:
             from neckreflex.model.plant import PlantDivergedError
 
             exc: Exception = PlantDivergedError(err)
-        else:
+        else:  # the samples before were checked as they were written (a failing one ended the run)
             k = g - 1 - run.g0  # the iteration whose plant step failed
-            try:
-                self._flush(i, run, k)  # an earlier sample may fail first, as it would there
-                exc = SimulationDiverged(f"simulation diverged at t = {k * run.dt * 1e3:.1f} ms: {err}")
-            except SimulationDiverged as e:
-                exc = e
+            exc = SimulationDiverged(f"simulation diverged at t = {k * run.dt * 1e3:.1f} ms: {err}")
         self._drop(i, run, attached=True)
         return exc
 
