@@ -206,6 +206,22 @@ def test_divergence_is_reported_as_the_reference_reports_it(case, kernels_name):
     assert type(got) is type(ref.value) and str(got) == str(ref.value)
 
 
+@pytest.mark.parametrize("kernels_name", ["reference", pytest.param("numba", marks=needs_numba)])
+def test_progress_is_called_at_every_sample_as_the_reference_calls_it(kernels_name):
+    cfg = ControllerConfig(mode="KMLF")
+    ref_t: list = []
+    simulate(Plant(), ReflexController(cfg, 5e-4), TransverseGravity(0.0), 0.02, support_s=0.005,
+             record_dt_s=1e-3, progress=ref_t.append)
+    got: dict = {0: [], 2: []}
+    jobs = [Job(ReflexController(cfg, 5e-4), TransverseGravity(0.0), 0.02, support_s=0.005, progress=got[0].append),
+            Job(ReflexController(cfg, 5e-4), TransverseGravity(90.0), 0.01),  # no progress
+            Job(ReflexController(cfg, 5e-4), TransverseGravity(0.0), 0.02, support_s=0.005, progress=got[2].append)]
+    for _, res in simulate_many(jobs, batch_size=2, kernels=kernels_name, support_cache={}, pool=PlantPool()):
+        assert not isinstance(res, BaseException), res
+    assert len(ref_t) == 21 and ref_t[-1] == pytest.approx(0.02)
+    assert got[0] == ref_t and got[2] == ref_t
+
+
 def test_block_rows_equal_single_rows():
     """A sweep row does not depend on the block it ran in (timing columns aside)."""
     from neckreflex.studies.core import evaluate, evaluate_block, resolve, run_id

@@ -198,6 +198,7 @@ class _Engine:
                                  t1=np.ascontiguousarray(template.info.t1_world, dtype=float),
                                  S=sn.S, W=sn.W, XM=sn.XM, XA=sn.XA, Q=sn.Q)
         self._wall = [0.0] * B  # each slot's share of the batch steps since its run started
+        self._progress: set[int] = set()  # main slots whose job has a progress callback
         self._changed = True
 
     def _at(self, step: int, kind: str, i: int) -> None:
@@ -289,6 +290,8 @@ class _Engine:
             self.pb.set_frame_table(i, *run.frame)
         run.g0 = self.g
         self.main[i] = True
+        if run.job.progress is not None:
+            self._progress.add(i)
         rr = self._rec
         rr.k[i] = 0
         rr.stride[i] = tl.stride
@@ -329,6 +332,7 @@ class _Engine:
         if attached:
             self.pb.release(i)
         self.main[i] = False
+        self._progress.discard(i)
         self.slots[i] = None
         plant, r, rec, tl = run.plant, run.r, run.rec, run.tl
         names = RECORDED_BODIES
@@ -356,6 +360,7 @@ class _Engine:
             self.pb.release(i)
         self.support.discard(i)
         self.main[i] = False
+        self._progress.discard(i)
         self.slots[i] = None
         self._changed = True
         self.pool.give(run.dt, run.job.plant_options, run.plant)
@@ -419,6 +424,16 @@ class _Engine:
                         except SimulationDiverged as exc:
                             self._drop(i, run, attached=True)
                             done.append((run.index, exc))
+                if self._progress:  # each sample's progress(t), after its checks, as the reference loop
+                    for i in sorted(self._progress):
+                        run = slots[i]
+                        k = g - run.g0
+                        if run.tl.is_sample(k):
+                            try:
+                                run.job.progress(run.tl.time(k))
+                            except Exception as exc:  # noqa: BLE001 - this run's failure, as there
+                                self._drop(i, run, attached=True)
+                                done.append((run.index, exc))
             share = (_time.perf_counter() - w0) / len(active)
             wall = self._wall
             for i in active:
