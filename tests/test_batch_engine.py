@@ -206,6 +206,22 @@ def test_divergence_is_reported_as_the_reference_reports_it(case, kernels_name):
     assert type(got) is type(ref.value) and str(got) == str(ref.value)
 
 
+@pytest.mark.parametrize("kernels_name", ["reference", pytest.param("numba", marks=needs_numba)])
+def test_progress_is_called_at_every_sample_as_the_reference_calls_it(kernels_name):
+    cfg = ControllerConfig(mode="KMLF")
+    ref_t: list = []
+    simulate(Plant(), ReflexController(cfg, 5e-4), TransverseGravity(0.0), 0.02, support_s=0.005,
+             record_dt_s=1e-3, progress=ref_t.append)
+    got: dict = {0: [], 2: []}
+    jobs = [Job(ReflexController(cfg, 5e-4), TransverseGravity(0.0), 0.02, support_s=0.005, progress=got[0].append),
+            Job(ReflexController(cfg, 5e-4), TransverseGravity(90.0), 0.01),  # no progress
+            Job(ReflexController(cfg, 5e-4), TransverseGravity(0.0), 0.02, support_s=0.005, progress=got[2].append)]
+    for _, res in simulate_many(jobs, batch_size=2, kernels=kernels_name, support_cache={}, pool=PlantPool()):
+        assert not isinstance(res, BaseException), res
+    assert len(ref_t) == 21 and ref_t[-1] == pytest.approx(0.02)
+    assert got[0] == ref_t and got[2] == ref_t
+
+
 def test_block_rows_equal_single_rows():
     """A sweep row does not depend on the block it ran in (timing columns aside)."""
     from neckreflex.studies.core import evaluate, evaluate_block, resolve, run_id
@@ -293,6 +309,36 @@ def test_warning_record_layout_is_checked():
     for bad in (np.zeros(7, dtype=np.int32), np.zeros((7, 4), dtype=np.int32)[:, 1], np.zeros(7, dtype=np.int64)):
         with pytest.raises(RuntimeError, match="WARNING_STRIDE"):
             check_warning_layout(bad)
+
+
+@needs_numba
+def test_compiled_frame_wrench_on_the_frame_forces_arrays_equals_apply_as_the_state_moves():
+    """kernels.frame_wrench_row reads FrameForces.arrays (views of the plant's MjData, made
+    once): it writes what FrameForces.apply writes, to round-off, and still does after the
+    state has moved (the views follow MuJoCo's buffers)."""
+    import mujoco
+
+    p = Plant()
+    p.set_frame_motion(np.array([0.5, -3.0, 1.0]), np.array([10.0, 40.0, -5.0]))
+    ff = p.frame_forces
+    fa = ff.arrays
+    w, al = np.array([0.4, 2.5, -1.0]), np.array([-20.0, 30.0, 8.0])
+    rng = np.random.default_rng(1)
+    before = None
+    for _ in range(2):
+        p.data.qvel[:] = rng.normal(0.0, 2.0, p.model.nv)
+        p.data.qpos[:] += rng.normal(0.0, 0.02, p.model.nq)
+        mujoco.mj_step1(p.model, p.data)
+        p.data.xfrc_applied[:] = 0.0
+        ff.apply(w, al)
+        ref = p.data.xfrc_applied.copy()
+        p.data.xfrc_applied[:] = 0.0
+        kernels.frame_wrench_row(fa, w, al)
+        got = p.data.xfrc_applied
+        assert np.any(ref[ff.bodies] != 0.0) and not np.any(ref[np.setdiff1d(np.arange(len(ref)), ff.bodies)])
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+        assert before is None or not np.allclose(ref, before)  # the state moved, and so did the wrench
+        before = ref.copy()
 
 
 @needs_numba
