@@ -187,4 +187,39 @@ def cache_compiled(dispatchers) -> None:
         _guard(disp)
 
 
-__all__ = ["numba", "reason", "njit", "jitable", "note", "OPTIONS", "cache_compiled"]
+def compiled_entry(disp, args):
+    """numba's compiled entry point of the dispatcher ``disp`` for the types of ``args``
+    (``Dispatcher.overloads``), or None where there is none (not compiled for these types yet).
+    Calling it skips numba's per-call type dispatch, which for a named tuple of arrays costs
+    ≈ 2–3 µs a call (measured: 3.2 µs through the dispatcher, 0.95 µs through the entry, for a
+    named tuple of 10 arrays)."""
+    try:
+        key = tuple(disp.typeof_pyval(a) for a in args)
+        cres = disp.overloads.get(key)
+    except Exception:  # noqa: BLE001 - not a dispatcher, or an unknown numba: dispatch as usual
+        return None
+    return None if cres is None else cres.entry_point
+
+
+class Kernel:
+    """A compiled kernel at one call site whose arguments keep their types from call to call
+    (the batch engine's own arrays and named tuples, allocated once per batch): the first call
+    goes through numba's dispatcher (compiling or loading the kernel), the later ones straight
+    to the compiled entry point for those types (:func:`compiled_entry`). Not for call sites
+    whose argument types may change: the entry point does not check them."""
+
+    __slots__ = ("dispatcher", "entry")
+
+    def __init__(self, dispatcher):
+        self.dispatcher, self.entry = dispatcher, None
+
+    def __call__(self, *args):
+        entry = self.entry
+        if entry is not None:
+            return entry(*args)
+        out = self.dispatcher(*args)
+        self.entry = compiled_entry(self.dispatcher, args)
+        return out
+
+
+__all__ = ["numba", "reason", "njit", "jitable", "note", "OPTIONS", "cache_compiled", "compiled_entry", "Kernel"]

@@ -93,6 +93,12 @@ class BatchReflexController:
         self._a = np.zeros((B, n))
         self._zeros_B = np.zeros(B)
         self._all_rows = np.arange(B, dtype=np.int64)
+        if not available():
+            raise RuntimeError("BatchReflexController needs the compiled step (numba; "
+                               f"{_numba_reason()}); use ReflexController, the reference")
+        from neckreflex._numba import Kernel
+
+        self._step_k = Kernel(_step_rows)  # past its first call: no per-call type dispatch
         flags = {"use_K": c.use_K, "use_ML": c.use_ML, "passive": c.passive, "follow": c.follow,
                  "pick_min": c.pick_min, "output": OUTPUTS_INDEX[template.output], "kf": c.kf}
         self._flags = np.array([flags[f] for f in F_FIELDS], dtype=np.int64)
@@ -172,7 +178,7 @@ class BatchReflexController:
         the next step)."""
         rows = self._all_rows if rows is None else rows
         out = self._a if out is None else out
-        _step_rows(rows, H, L, V, self.dt, self._onset, self._Sc, self._P, self._nodes, self._slopes, self._flags,
+        self._step_k(rows, H, L, V, self.dt, self._onset, self._Sc, self._P, self._nodes, self._slopes, self._flags,
                    self._pos, self._ring_K, self._ring_s, self._ring_ML, self._armed, self._step_index, out)
         return out
 
@@ -296,6 +302,12 @@ from neckreflex._numba import numba as _numba  # noqa: E402
 def available() -> bool:
     """Whether the compiled step can be used (numba imports, NUMBA_DISABLE_JIT unset)."""
     return _numba is not None
+
+
+def _numba_reason() -> str:
+    from neckreflex import _numba as _nb
+
+    return _nb.reason or "numba unavailable"
 
 
 if _numba is not None:  # the laws it calls are written once, in controller.py and tuning.py (jitable)

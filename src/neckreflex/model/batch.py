@@ -31,6 +31,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from neckreflex._numba import Kernel
 from neckreflex.model import kernels as _k
 from neckreflex.model.builder import WORLD_TO_J211
 
@@ -172,6 +173,10 @@ class PlantBatch:
         self._own_actuation = plain_actuation(m)
         # the blocked assembly where every tendon covers a range of DOFs; else the dense one
         self._groups = _k.tendon_groups(m.ten_J_rownnz, m.ten_J_rowadr, m.ten_J_colind)
+        # the hot kernels, called with the batch's own arrays: past their first call without
+        # numba's per-call type dispatch (neckreflex._numba.Kernel)
+        self._forces_k, self._sense_k = Kernel(_k.forces_rows), Kernel(_k.sense_rows)
+        self._solve_g_k, self._solve_d_k = Kernel(_k.solve_row_grouped), Kernel(_k.solve_row)
         self._A = z(nv, nv)
         self._work = _k.SolveWork(A=self._A, X=np.zeros((nt, nv)), D=np.zeros((nv, nv)), ints=np.zeros(5, dtype=np.int32),
                                   dbls=np.ones(2),  # alpha = beta = 1
@@ -304,7 +309,7 @@ class PlantBatch:
     # -- stepping --------------------------------------------------------------------------------
     def _sense(self, rows) -> None:
         """Gather sensors of ``rows`` after their mj_step1 (and set ``_state`` from the checks)."""
-        _k.sense_rows(np.asarray(rows, dtype=np.int64), self._addr, self._sensors)
+        self._sense_k(np.asarray(rows, dtype=np.int64), self._addr, self._sensors)
 
     def _rows_array(self, rows) -> np.ndarray:
         key = tuple(rows)
@@ -320,13 +325,13 @@ class PlantBatch:
         R = self._rows
         ra = self._rows_array(rows) if rows_array is None else rows_array
         dt, adr, b = self.dt, self._addr, self._b
-        _k.forces_rows(ra, adr, self.activations, self._elem_part, self._L, self._V, self._Q, self._hill, self._pas,
+        self._forces_k(ra, adr, self.activations, self._elem_part, self._L, self._V, self._Q, self._hill, self._pas,
                        dt, b, self._jsp)
         # per row, all of MuJoCo's work of the step in one go (its arrays stay in cache)
         fwd_act, fwd_acc, fwd_con = mujoco.mj_fwdActuation, mujoco.mj_fwdAcceleration, mujoco.mj_fwdConstraint
         euler, step1, gt, gk = mujoco.mj_Euler, mujoco.mj_step1, self._g_table, self._g_next
         groups, jsp, msp, ddamp = self._groups, self._jsp, self._msp, self._pas.ddamp
-        solve_g, solve_d, work = _k.solve_row_grouped, _k.solve_row, self._work
+        solve_g, solve_d, work = self._solve_g_k, self._solve_d_k, self._work
         own_rows, eq_rows = self._own, self._may_constrain
         for i in rows:
             r = R[i]
@@ -349,7 +354,7 @@ class PlantBatch:
             step1(m, d)
             if self._n_frames and self._f_table[i] is not None:
                 self._frame_step(i)
-        if _k.sense_rows(ra, adr, self._sensors):
+        if self._sense_k(ra, adr, self._sensors):
             st = self._state
             self._n_errors += 1
             for i in rows:

@@ -368,7 +368,9 @@ class _Engine:
     # -- the lock-step loop ----------------------------------------------------------------------
     def run(self) -> Iterator[tuple[int, object]]:
         pb, bc, slots = self.pb, self.bc, self.slots
-        rec, record_rows, Outputs = self._rec, self._k.record_rows, self._k.Outputs
+        from neckreflex._numba import Kernel
+
+        rec, record_rows, Outputs = self._rec, Kernel(self._k.record_rows), self._k.Outputs
         active: list[int] = []
         active_ra = main_ra = np.zeros(0, dtype=np.int64)
         self._changed = True
