@@ -93,17 +93,19 @@ def make_loading(scn: Scenario):
     return TransverseGravity(scn.direction_deg)
 
 
-def resolve_run(scn: Scenario | dict, *, tables: dict | None = None) -> RunConfig:
+def resolve_run(scn: Scenario | dict, *, tables: dict | None = None, loading=None) -> RunConfig:
     """Resolve and check one run (before any simulation or file output): read the pulse CSV,
     the preset and the tuning table, build the plant options and the controller configuration
     and try the controller (its delays must be whole multiples of dt). Every refusal is an
     :class:`~neckreflex.errors.InputError` naming the file or the field. ``tables``: a cache
-    ``{(tuning_csv, normaliser): TuningTable}`` shared by the runs of one batch (read once)."""
+    ``{(tuning_csv, normaliser): TuningTable}`` shared by the runs of one batch (read once).
+    ``loading``: a loading the caller built itself (a dataset's T1 channels,
+    ``studies.datasets``) in place of the scenario's pulse file or posture field."""
     from neckreflex.control import ReflexController, TuningTable
 
     if not isinstance(scn, Scenario):
         scn = Scenario.from_dict(scn)
-    loading = make_loading(scn)
+    loading = make_loading(scn) if loading is None else loading
     preset = _preset(scn.preset)  # its errors name the preset and its file (not "plant:" or "controller:")
     try:
         opts = plant_options(scn, preset)

@@ -580,7 +580,7 @@ def run_dataset(ds_path, out_dir: Path, *, presets=("reference",), config: dict 
     written."""
     from neckreflex.experiments.output import (atomic_dir, check_out_dir, prepare_out_dir, provenance, write_json,
                                                write_rows_csv)
-    from neckreflex.experiments.config import controller_config as make_controller_config, plant_options
+    from neckreflex.experiments.config import resolve_run
     from neckreflex.experiments.runner import loading_warnings
     from neckreflex.experiments.scenario import Scenario
     from neckreflex.sim.loading import pulse_run_problems
@@ -608,10 +608,10 @@ def run_dataset(ds_path, out_dir: Path, *, presets=("reference",), config: dict 
             scn = Scenario(name=f"{preset}", mode=ds.mode, posture=ds.posture, direction_deg=ds.direction_deg,
                            duration_s=T, dt_s=dt_s, record_dt_s=max(1e-3, dt_s), preset=preset,
                            controller=dict(config.get("controller", {})), plant=dict(config.get("plant", {})))
-            cfg, opts = make_controller_config(scn), plant_options(scn)
+            rc = resolve_run(scn, loading=next(iter(pulses.values())))  # the one resolver (each replay its pulse)
         except ValueError as exc:
             raise InputError(f"model parameters ({preset}): {exc}") from None
-        scns[preset] = (scn, cfg, opts)
+        scns[preset] = rc
     check_out_dir(out_dir, force=force)
     corridors = {ch.name: arcgen_corridors(ch) for ch in ds.responses}
     runs = _replay(ds, scns, pulses, dt_s)
@@ -664,14 +664,14 @@ def _sha(p: Path) -> str:
 def _replay(ds: Dataset, scns: dict, pulses: dict, dt_s: float) -> dict:
     """Kinematics tables of every (preset, replay) run, through the batch engine."""
     from neckreflex.analysis.metrics import kinematics_table
-    from neckreflex.control import ReflexController
     from neckreflex.sim.batch import Job, simulate_many
 
     jobs, keys = [], []
-    for preset, (scn, cfg, opts) in scns.items():
+    for preset, rc in scns.items():
+        scn = rc.scenario
         for which, pulse in pulses.items():
-            jobs.append(Job(ReflexController(cfg, dt=dt_s), pulse, scn.duration_s, support_s=scn.support_effective_s,
-                            record_dt_s=scn.record_dt_s, plant_options=opts))
+            jobs.append(Job(rc.make_controller(), pulse, scn.duration_s, support_s=scn.support_effective_s,
+                            record_dt_s=scn.record_dt_s, plant_options=rc.plant))
             keys.append((preset, which))
     out = {}
     for j, res in simulate_many(jobs):
@@ -777,8 +777,7 @@ def write_model_dataset(out_dir, *, preset="calibrated", config: dict | None = N
     from the subjects' runs (the same parameters). Replayed with the same parameters, the mean
     channels are reproduced exactly (the round trip of tests/test_validate_dataset.py)."""
     from neckreflex.analysis.metrics import kinematics_table
-    from neckreflex.control import ReflexController
-    from neckreflex.experiments.config import controller_config as make_controller_config, plant_options
+    from neckreflex.experiments.config import resolve_run
     from neckreflex.experiments.scenario import Scenario
     from neckreflex.sim.batch import Job, simulate_many
     from neckreflex.sim.loading import TorsoPulse
@@ -795,10 +794,10 @@ def write_model_dataset(out_dir, *, preset="calibrated", config: dict | None = N
         inputs[s] = virtual_volunteer_input(t, scale=k, delay_s=d)
     scn = Scenario(name="vv", posture="upright", duration_s=duration_s, dt_s=dt_s, preset=preset,
                    controller=dict(config.get("controller", {})), plant=dict(config.get("plant", {})))
-    cfg, opts = make_controller_config(scn), plant_options(scn)
-    jobs = [Job(ReflexController(cfg, dt=dt_s), TorsoPulse(t, a, omega=w, source=k), duration_s,
-                support_s=scn.support_effective_s, record_dt_s=1e-3, plant_options=opts)
-            for k, (a, w) in inputs.items()]
+    loadings = {k: TorsoPulse(t, a, omega=w, source=k) for k, (a, w) in inputs.items()}
+    rc = resolve_run(scn, loading=loadings["mean"])  # the one resolver (each subject its own pulse)
+    jobs = [Job(rc.make_controller(), p, duration_s, support_s=scn.support_effective_s, record_dt_s=1e-3,
+                plant_options=rc.plant) for p in loadings.values()]
     keys = list(inputs)
     kin = {}
     for j, res in simulate_many(jobs):
