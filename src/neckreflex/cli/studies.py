@@ -198,7 +198,7 @@ def calibrate(
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     write_preset: bool = typer.Option(False, "--write-preset", help="Install the result as the package's `calibrated` preset."),
 ) -> None:
-    """Fit ≤ 4 declared parameters to the training volunteers with CMA-ES (SPEC §5)."""
+    """Fit ≤ 6 declared parameters (SPEC §5 v4; studies.calibration.MAX_PARAMETERS) to the training volunteers with CMA-ES (SPEC §5)."""
     from neckreflex.studies.calibration import CalibrationFailed, check_installable, check_spec
     from neckreflex.studies.calibration import calibrate as run_calibration
     from neckreflex.studies.calibration import read_spec
