@@ -27,7 +27,7 @@ import sys
 def _load():
     try:
         import numba
-    except Exception as exc:  # noqa: BLE001 - any import failure: the numpy paths
+    except Exception as exc:  # noqa: BLE001 - any import failure: the reference loop
         return None, f"numba does not import ({type(exc).__name__})"
     try:
         disabled = bool(numba.config.DISABLE_JIT)

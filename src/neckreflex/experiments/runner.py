@@ -147,8 +147,9 @@ def run_scenarios(scns, *, batch_size: int | None = None, kernels: str | None = 
 
     Every run's result is the one :func:`run_scenario` gives it alone, whatever else is in its
     batch (tests/test_batch_engine.py). ``batch_size``: runs stepped together per group (default
-    ``neckreflex.sim.batch.DEFAULT_BATCH_SIZE``); ``kernels``: "numba" or "numpy" (default:
-    numba where it imports). ``progress(index, t)`` is called at every recorded sample."""
+    ``neckreflex.sim.batch.DEFAULT_BATCH_SIZE``); ``kernels``: "numba" (the compiled engine) or
+    "reference" (each run through the reference loop); default ``sim.batch.default_kernels``:
+    numba where it can be used. ``progress(index, t)`` is called at every recorded sample."""
     from neckreflex.sim.batch import Job, simulate_many
 
     scns = list(scns)

@@ -171,7 +171,7 @@ def _route_mujoco_warnings() -> None:
     """Unless the program has its own handler, MuJoCo's warnings become Python
     ``RuntimeWarning``s instead of MuJoCo's default, which appends them to a MUJOCO_LOG.TXT file
     in the working directory (a file the user did not ask for, e.g. from every Dask worker
-    whose run diverges). The CLI installs its own one-line handler (cli_errors)."""
+    whose run diverges). The CLI installs its own one-line handler (neckreflex.cli.errors)."""
     if mujoco.get_mju_user_warning() is None:
         mujoco.set_mju_user_warning(_mujoco_warning_as_python_warning)
 
