@@ -158,22 +158,8 @@ def test_host_closed_loop_head_drop_is_the_package_plants():
 
 def test_host_export_holds_the_reference_set_upright():
     """Upright from the keyframe, `reference`, KMLF, 2 s (SPEC §4.2 rule): holds, as the package."""
-    from neckreflex.experiments.study import upright_stability
+    from test_export_muscle_fit import _upright_export  # the same protocol as the native export's test
 
-    m = mujoco.MjModel.from_xml_string(mjcf_text(preset="reference", muscles="host"))
-    d = mujoco.MjData(m)
-    neck = NeckAdapter(m, d)
-    ctl = neck.start("reference", mode="KMLF")
-    t, h, rot = [d.time], [neck.head_cg().copy()], [0.0]
-    for _ in range(int(round(2.0 / m.opt.timestep))):
-        mujoco.mj_step2(m, d)
-        mujoco.mj_step1(m, d)
-        neck.apply(ctl.step(d.time, *neck.sensors()), check_rom=False)
-        t.append(d.time)
-        h.append(neck.head_cg().copy())
-        rot.append(float(np.linalg.norm(neck.head_angles_deg())))
-    disp = (np.array(h) - h[0]) * 1e3
-    r = upright_stability({"time_s": np.array(t), "head_dx_mm": disp[:, 0], "head_dy_mm": disp[:, 1],
-                           "head_dz_mm": disp[:, 2], "head_rotation_deg": np.array(rot)})
+    r = _upright_export("reference", muscles="host")
     assert r["stable"], r
     assert r["late_range_mm"] < 1.0, r  # the package plant: 0.70 mm (native export: 1.11 mm)

@@ -148,11 +148,12 @@ def test_fit_is_better_than_the_earlier_export_everywhere():
     assert all(n < 0.6 * o for n, o in zip(new, old)), (new, old)
 
 
-def _upright_export(preset):
+def _upright_export(preset, muscles="native"):
+    """Upright from the export's keyframe through NeckAdapter (KMLF, 2 s), the SPEC §4.2 verdict."""
     from neckreflex.experiments.study import upright_stability
     from neckreflex.mjcf.adapter import NeckAdapter
 
-    m = mujoco.MjModel.from_xml_string(mjcf_text(preset=preset))
+    m = mujoco.MjModel.from_xml_string(mjcf_text(preset=preset, muscles=muscles))
     d = mujoco.MjData(m)
     neck = NeckAdapter(m, d)
     ctl = neck.start(preset, mode="KMLF")
